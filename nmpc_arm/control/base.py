@@ -1,0 +1,91 @@
+"""The one Controller protocol, and the limit guarantee every controller applies last."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from ..errors import GoalOutOfLimitsError, NonFiniteError, ShapeError
+from ..params import ArmParams
+from ..pneumatics import ArmPneumatics
+from ..signals import ControlStep, StateEstimate
+
+
+@runtime_checkable
+class Controller(Protocol):
+    """A controller for an arm with na actuated joints, run every dt_s seconds.
+
+    goal_rad (na,): goal angles of the actuated joints (ArmParams.actuated_indices order).
+    """
+
+    name: str
+    dt_s: float
+
+    def reset(self, estimate: StateEstimate, u_prev_kpa: np.ndarray | None = None) -> None:
+        """Forget plans and warm starts; u_prev_kpa (2·na,) is the command in force (for the slew limit)."""
+        ...
+
+    def step(self, t_s: float, estimate: StateEstimate, goal_rad: np.ndarray) -> ControlStep:
+        """One control step at time t_s [s]."""
+        ...
+
+
+@dataclass(frozen=True)
+class CommandLimits:
+    """Pressure-command limits of an arm for a controller period dt_s [s]. Arrays (2·na,) [kPa]."""
+
+    p_min_kpa: np.ndarray
+    p_max_kpa: np.ndarray
+    slew_per_step_kpa: np.ndarray
+
+    @staticmethod
+    def of(params: ArmParams, dt_s: float) -> CommandLimits:
+        pn = ArmPneumatics(params)
+        lo, hi = pn.pressure_limits_kpa()
+        return CommandLimits(lo, hi, pn.slew_kpa_per_s() * dt_s)
+
+    def enforce(self, u_kpa: np.ndarray, u_prev_kpa: np.ndarray | None) -> tuple[np.ndarray, bool]:
+        """Clip u to the slew box around u_prev and to [p_min, p_max]; NaN entries hold u_prev
+        (or p_min with no previous command). Returns (u, changed). The final guarantee: whatever a
+        solver returns, the command sent is finite and within limits."""
+        u = np.array(u_kpa, dtype=float, copy=True).reshape(-1)
+        if u.shape != self.p_min_kpa.shape:
+            raise ShapeError("u_kpa", u.shape, self.p_min_kpa.shape)
+        prev = None if u_prev_kpa is None else np.clip(np.asarray(u_prev_kpa, float).reshape(-1), self.p_min_kpa, self.p_max_kpa)
+        bad = ~np.isfinite(u)
+        if bad.any():
+            u[bad] = (prev if prev is not None else self.p_min_kpa)[bad]
+        out = u
+        if prev is not None:
+            out = np.clip(out, prev - self.slew_per_step_kpa, prev + self.slew_per_step_kpa)
+        out = np.clip(out, self.p_min_kpa, self.p_max_kpa)
+        changed = bool(bad.any() or np.any(np.abs(out - u) > 1e-9))
+        return out, changed
+
+
+def check_goal(params: ArmParams, goal_rad: np.ndarray) -> np.ndarray:
+    """Validate a goal (na,) for the actuated joints: finite and within joint limits, else raise."""
+    goal = np.asarray(goal_rad, dtype=float).reshape(-1)
+    idx = params.actuated_indices
+    if goal.shape != (len(idx),):
+        raise ShapeError("goal_rad", goal.shape, (len(idx),))
+    if not np.all(np.isfinite(goal)):
+        raise NonFiniteError("goal_rad", goal)
+    for g, i in zip(goal, idx, strict=True):
+        j = params.joints[i]
+        if not j.q_min_rad <= g <= j.q_max_rad:
+            raise GoalOutOfLimitsError(j.name, float(g), (j.q_min_rad, j.q_max_rad))
+    return goal
+
+
+def check_estimate(params: ArmParams, estimate: StateEstimate) -> None:
+    """Raise on wrong shapes or non-finite values in an estimate."""
+    n, na = params.n_joints, params.n_actuated
+    for name, arr, shape in (("q_rad", estimate.q_rad, (n,)), ("v_rad_s", estimate.v_rad_s, (n,)), ("p_kpa", estimate.p_kpa, (2 * na,))):
+        a = np.asarray(arr)
+        if a.shape != shape:
+            raise ShapeError(f"estimate.{name}", a.shape, shape)
+        if not np.all(np.isfinite(a)):
+            raise NonFiniteError(f"estimate.{name}", a)

@@ -1,0 +1,76 @@
+"""One exception hierarchy for nmpc_arm; every exception carries the offending values."""
+
+from __future__ import annotations
+
+from typing import Any
+
+
+class NmpcArmError(Exception):
+    """Base class of every error raised by nmpc_arm."""
+
+
+class ParameterError(NmpcArmError, ValueError):
+    """A parameter is outside its allowed range.
+
+    Attributes: field (name), value (what was given), allowed (the range or rule, as text).
+    """
+
+    def __init__(self, field: str, value: Any, allowed: str, where: str = "") -> None:
+        self.field, self.value, self.allowed, self.where = field, value, allowed, where
+        prefix = f"{where}: " if where else ""
+        super().__init__(f"{prefix}{field} = {value!r} is invalid; allowed: {allowed}")
+
+
+class ParameterFileError(NmpcArmError, ValueError):
+    """A parameter file is malformed. Attributes: path, key, reason."""
+
+    def __init__(self, path: Any, key: str, reason: str) -> None:
+        self.path, self.key, self.reason = path, key, reason
+        super().__init__(f"{path}: key '{key}': {reason}")
+
+
+class ShapeError(NmpcArmError, ValueError):
+    """An array has the wrong shape. Attributes: name, shape, expected."""
+
+    def __init__(self, name: str, shape: Any, expected: Any) -> None:
+        self.name, self.shape, self.expected = name, tuple(shape), expected
+        super().__init__(f"{name} has shape {tuple(shape)}, expected {expected}")
+
+
+class NonFiniteError(NmpcArmError, ValueError):
+    """An input contains NaN or inf. Attributes: name, value."""
+
+    def __init__(self, name: str, value: Any) -> None:
+        self.name, self.value = name, value
+        super().__init__(f"{name} contains non-finite values: {value!r}")
+
+
+class GoalOutOfLimitsError(NmpcArmError, ValueError):
+    """A goal joint angle lies outside the joint limits. Attributes: joint, value_rad, limits_rad."""
+
+    def __init__(self, joint: str, value_rad: float, limits_rad: tuple[float, float]) -> None:
+        self.joint, self.value_rad, self.limits_rad = joint, value_rad, limits_rad
+        super().__init__(
+            f"goal for joint '{joint}' = {value_rad:.6g} rad is outside its limits "
+            f"[{limits_rad[0]:.6g}, {limits_rad[1]:.6g}] rad"
+        )
+
+
+class PressureLimitError(NmpcArmError, ValueError):
+    """A pressure is outside its limits. Attributes: joint, value_kpa, limit_kpa."""
+
+    def __init__(self, joint: str, value_kpa: float, limit_kpa: float) -> None:
+        self.joint, self.value_kpa, self.limit_kpa = joint, value_kpa, limit_kpa
+        super().__init__(f"pressure for joint '{joint}' = {value_kpa:.6g} kPa breaks limit {limit_kpa:.6g} kPa")
+
+
+class SensorError(NmpcArmError, RuntimeError):
+    """Sensor data unusable for too long (long outage). Attributes: sensor, outage_s, limit_s."""
+
+    def __init__(self, sensor: str, outage_s: float, limit_s: float) -> None:
+        self.sensor, self.outage_s, self.limit_s = sensor, outage_s, limit_s
+        super().__init__(f"sensor '{sensor}' has had no valid sample for {outage_s:.4g} s (limit {limit_s:.4g} s)")
+
+
+class InfeasibleSettingsError(NmpcArmError, ValueError):
+    """Controller settings that cannot be satisfied (e.g. a slew limit too small to move at all)."""
