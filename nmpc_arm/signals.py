@@ -48,3 +48,40 @@ class ControlStep:
     iterations: int = 0
     fallback_used: bool = False
     info: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class PressureReading:
+    """Measured bladder pressures (2·na,) [kPa] taken at t_s [s] (interleaved P0, P1)."""
+
+    t_s: float
+    p_kpa: np.ndarray
+
+
+@dataclass(frozen=True)
+class MocapReading:
+    """Motion-capture orientations of tracked frames, taken at t_s [s].
+
+    frames: names of the tracked Pinocchio frames (DH link frames, e.g. 'link1'); quat_xyzw (m, 4):
+    each frame's orientation in the world frame as a unit quaternion (x, y, z, w), after the nominal
+    marker→DH-frame rotation; valid (m,): False where a marker was not seen (its row is NaN).
+    """
+
+    t_s: float
+    frames: tuple[str, ...]
+    quat_xyzw: np.ndarray
+    valid: np.ndarray
+
+
+@dataclass(frozen=True)
+class AccelReading:
+    """Two perpendicular accelerometers on the grub's distal link, taken at t_s [s].
+
+    accel_m_s2 (2,): specific force along the link's x and y axes [m/s²] (gravity included).
+    """
+
+    t_s: float
+    accel_m_s2: np.ndarray
+
+
+Reading = PressureReading | MocapReading | AccelReading
