@@ -85,3 +85,8 @@ class AccelReading:
 
 
 Reading = PressureReading | MocapReading | AccelReading
+
+
+# Frames tracked by motion capture on King Louie's arm (the paper: a shoulder marker and markers on the
+# first, second and third links): the shoulder mount after the passive joint, upper arm, forearm, hand.
+DEFAULT_MOCAP_FRAMES: tuple[str, ...] = ("link1", "link4", "link5", "link6")
