@@ -1,0 +1,140 @@
+"""Step-response figures (python-control's ``step_info`` definitions) and ISO 9283 repeatability.
+
+``step_metrics`` measures a response that starts at ``y_start`` and is commanded to ``y_goal`` (any sign,
+any offset, e.g. a step from -30° to 0°). It maps the response onto a unit step,
+``z = (y - y_start) / (y_goal - y_start)``, and applies ``control.step_info``'s definitions to z with the
+steady-state value 1 (that is, to the *goal*, not to the last sample): for a response from 0 that ends at
+its goal the figures equal ``control.step_info(y, t, final_output=y_goal)``. step_info itself measures
+levels from 0, so it only agrees for y_start = 0; here the levels are fractions of the step.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import NonFiniteError, ParameterError, ShapeError
+
+
+@dataclass(frozen=True)
+class StepMetrics:
+    """Figures of one step response. Times [s]; values in the units of y.
+
+    rise_time_s: from the first sample at rise_limits[0] of the step to the first at rise_limits[1]
+        (NaN if the response never reaches the upper level).
+    settling_time_s: time of the first sample after the last one outside the band
+        |y - y_goal| >= settle_band·|y_goal - y_start| (0 if never outside, NaN if the last sample is
+        outside).
+    overshoot_pct: peak excursion past the goal, in % of the step (0 if none).
+    undershoot_pct: largest excursion opposite to the step direction, in % of the step (0 if none).
+    peak: the extreme value of y in the step direction; peak_time_s: first time it is reached.
+    steady_state_error: y[-1] - y_goal (signed, units of y).
+    """
+
+    rise_time_s: float
+    settling_time_s: float
+    overshoot_pct: float
+    undershoot_pct: float
+    peak: float
+    peak_time_s: float
+    steady_state_error: float
+
+
+def _vector(name: str, value) -> np.ndarray:
+    arr = np.asarray(value, dtype=float)
+    if arr.ndim != 1:
+        raise ShapeError(name, arr.shape, "(T,)")
+    if not np.all(np.isfinite(arr)):
+        raise NonFiniteError(name, arr[~np.isfinite(arr)][:5])
+    return arr
+
+
+def _scalar(name: str, value) -> float:
+    if np.ndim(value) != 0:
+        raise ShapeError(name, np.shape(value), "a scalar")
+    v = float(value)
+    if not math.isfinite(v):
+        raise NonFiniteError(name, v)
+    return v
+
+
+def step_metrics(t, y, y_start: float, y_goal: float, settle_band: float = 0.02,
+                 rise_limits: tuple[float, float] = (0.1, 0.9)) -> StepMetrics:
+    """Rise time, settling time, overshoot, undershoot, peak and steady-state error of a step response.
+
+    t: sample times [s] (T,), strictly increasing; y: response (T,) in any unit (rad, deg);
+    y_start, y_goal: the level before the step and the commanded level (same unit as y, y_goal != y_start);
+    settle_band: half-width of the settling band as a fraction of |y_goal - y_start| (python-control's
+    SettlingTimeThreshold); rise_limits: (lower, upper) fractions of the step (RiseTimeLimits).
+    """
+    t, y = _vector("t", t), _vector("y", y)
+    if t.shape != y.shape:
+        raise ShapeError("y", y.shape, f"same as t {t.shape}")
+    if t.size < 2:
+        raise ShapeError("t", t.shape, "(T,) with T >= 2 samples")
+    if not np.all(np.diff(t) > 0.0):
+        raise ParameterError("t", "not strictly increasing", "strictly increasing sample times",
+                             "step_metrics")
+    y_start, y_goal = _scalar("y_start", y_start), _scalar("y_goal", y_goal)
+    step = y_goal - y_start
+    if step == 0.0:
+        raise ParameterError("y_goal", y_goal, f"!= y_start = {y_start} (a step of nonzero size)",
+                             "step_metrics")
+    settle_band = _scalar("settle_band", settle_band)
+    if not 0.0 < settle_band < 1.0:
+        raise ParameterError("settle_band", settle_band, "0 < settle_band < 1", "step_metrics")
+    if len(rise_limits) != 2:
+        raise ShapeError("rise_limits", (len(rise_limits),), (2,))
+    lo, hi = (_scalar("rise_limits", r) for r in rise_limits)
+    if not 0.0 <= lo < hi <= 1.0:
+        raise ParameterError("rise_limits", (lo, hi), "0 <= lower < upper <= 1", "step_metrics")
+
+    z = (y - y_start) / step  # the response as a unit step from 0 to 1
+    above_lo, above_hi = np.nonzero(z >= lo)[0], np.nonzero(z >= hi)[0]
+    rise = float(t[above_hi[0]] - t[above_lo[0]]) if above_hi.size else math.nan
+
+    outside = np.nonzero(np.abs(z - 1.0) >= settle_band)[0]
+    settled = 0 if outside.size == 0 else int(outside[-1]) + 1
+    settling = float(t[settled]) if settled < t.size else math.nan
+
+    i_peak = int(np.argmax(z))
+    overshoot = max(0.0, 100.0 * (float(z[i_peak]) - 1.0))
+    undershoot = max(0.0, -100.0 * float(z.min()))
+    return StepMetrics(
+        rise_time_s=rise, settling_time_s=settling, overshoot_pct=overshoot, undershoot_pct=undershoot,
+        peak=float(y[i_peak]), peak_time_s=float(t[i_peak]), steady_state_error=float(y[-1] - y_goal),
+    )
+
+
+@dataclass(frozen=True)
+class Repeatability:
+    """ISO 9283 pose repeatability of n attained positions (units of the points, e.g. m).
+
+    rp: RP = mean(l) + 3·std(l, ddof=1), l_j = |p_j - barycentre|; barycentre: (3,) mean position;
+    mean_distance, std_distance: mean(l) and its sample standard deviation; n: number of points.
+    """
+
+    rp: float
+    barycentre: np.ndarray
+    mean_distance: float
+    std_distance: float
+    n: int
+
+
+def iso9283_repeatability(points) -> Repeatability:
+    """ISO 9283 repeatability RP of attained positions points (n, 3), n >= 2 (units kept, e.g. m)."""
+    p = np.asarray(points, dtype=float)
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise ShapeError("points", p.shape, "(n, 3)")
+    if p.shape[0] < 2:
+        raise ShapeError("points", p.shape, "(n, 3) with n >= 2 (a sample std needs two points)")
+    if not np.all(np.isfinite(p)):
+        raise NonFiniteError("points", p[~np.all(np.isfinite(p), axis=1)][:5])
+    bary = p.mean(axis=0)
+    l = np.linalg.norm(p - bary, axis=1)
+    mean_l, std_l = float(l.mean()), float(l.std(ddof=1))
+    bary.setflags(write=False)
+    return Repeatability(rp=mean_l + 3.0 * std_l, barycentre=bary, mean_distance=mean_l,
+                         std_distance=std_l, n=int(p.shape[0]))
