@@ -10,6 +10,7 @@ import sys
 # One module per subcommand, in the order `--help` lists them.
 COMMAND_MODULES = (
     "nmpc_arm.commands.info",
+    "nmpc_arm.commands.urdf",
 )
 
 
