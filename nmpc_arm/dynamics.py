@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import casadi as ca
 import numpy as np
 
 from .params import JointParams
@@ -32,3 +33,303 @@ def joint_linear_model(
     ])
     B = np.array([[0.0, 0.0], [0.0, 0.0], [b, 0.0], [0.0, b]])
     return A, B
+
+
+# =========================================================================== coupled whole-arm dynamics
+# Spatial algebra follows Pinocchio: motions (linear, angular), forces (force, torque), all in local
+# joint frames; liMi = jointPlacement · R_joint(q). Expressions are CasADi SX built from the model data
+# (the PyPI `pin` wheel has no pinocchio.casadi).
+
+
+_ZERO_TOL = 1e-14
+_AXES = {"JointModelRX": (1.0, 0.0, 0.0), "JointModelRY": (0.0, 1.0, 0.0), "JointModelRZ": (0.0, 0.0, 1.0)}
+
+
+def _clean(a, tol: float = _ZERO_TOL) -> np.ndarray:
+    """Round entries below tol (cos(pi/2) ~ 6e-17) to exact zeros: SX then drops the products."""
+    a = np.array(a, dtype=float)
+    a[np.abs(a) < tol] = 0.0
+    return a
+
+
+def _joint_axes(model) -> list[np.ndarray]:
+    """Unit rotation axis (3,) of every joint (1..njoints-1); rejects non-revolute joints."""
+    from .errors import ParameterError
+
+    axes = []
+    for i in range(1, model.njoints):
+        jm = model.joints[i]
+        kind = jm.shortname()
+        if kind in _AXES:
+            axes.append(np.array(_AXES[kind]))
+        elif kind == "JointModelRevoluteUnaligned":
+            ax = np.asarray(jm.extract().axis, dtype=float)
+            axes.append(_clean(ax / np.linalg.norm(ax)))
+        else:
+            raise ParameterError(
+                f"joint '{model.names[i]}' type", kind,
+                "JointModelRX/RY/RZ or JointModelRevoluteUnaligned (1-DoF revolute, nq = nv = 1)",
+                "casadi dynamics",
+            )
+        if jm.nq != 1 or jm.nv != 1:
+            raise ParameterError(f"joint '{model.names[i]}' nq/nv", (jm.nq, jm.nv), "1, 1", "casadi dynamics")
+    return axes
+
+
+def _rotation(axis: np.ndarray, q):
+    """R (3×3 SX) of a rotation by q about a unit axis; exact sparse forms for x, y, z."""
+    c, s = ca.cos(q), ca.sin(q)
+    x, y, z = (float(a) for a in axis)
+    if (x, y, z) == (1.0, 0.0, 0.0):
+        return ca.vertcat(ca.horzcat(1, 0, 0), ca.horzcat(0, c, -s), ca.horzcat(0, s, c))
+    if (x, y, z) == (0.0, 1.0, 0.0):
+        return ca.vertcat(ca.horzcat(c, 0, s), ca.horzcat(0, 1, 0), ca.horzcat(-s, 0, c))
+    if (x, y, z) == (0.0, 0.0, 1.0):
+        return ca.vertcat(ca.horzcat(c, -s, 0), ca.horzcat(s, c, 0), ca.horzcat(0, 0, 1))
+    K = ca.DM(_clean([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]]))
+    return ca.DM.eye(3) + s * K + (1 - c) * ca.DM(_clean(np.asarray(K) @ np.asarray(K)))
+
+
+class _Chain:
+    """Per-joint constant data of a revolute chain, read once from a pinocchio.Model."""
+
+    def __init__(self, model) -> None:
+        self.n = model.nv
+        self.axes = _joint_axes(model)
+        self.parents = [int(model.parents[i]) - 1 for i in range(1, model.njoints)]  # -1: universe
+        self.idx_v = [int(model.idx_vs[i]) for i in range(1, model.njoints)]
+        self.R0 = [_clean(model.jointPlacements[i].rotation) for i in range(1, model.njoints)]
+        self.p0 = [_clean(model.jointPlacements[i].translation) for i in range(1, model.njoints)]
+        self.mass = [float(model.inertias[i].mass) for i in range(1, model.njoints)]
+        self.com = [_clean(model.inertias[i].lever) for i in range(1, model.njoints)]
+        self.Ic = [_clean(model.inertias[i].inertia) for i in range(1, model.njoints)]
+        self.armature = _clean(np.asarray(model.armature, dtype=float).reshape(-1))
+        self.gravity = _clean(model.gravity.linear)
+
+    def placement(self, i: int, qi):
+        """(R, p) of liMi: joint i's frame in its parent's frame at angle qi."""
+        return ca.mtimes(ca.DM(self.R0[i]), _rotation(self.axes[i], qi)), ca.DM(self.p0[i])
+
+    def motion_to_child(self, R, p, lin, ang):
+        """liMi⁻¹ acting on a parent motion (lin, ang)."""
+        return ca.mtimes(R.T, lin - ca.cross(p, ang)), ca.mtimes(R.T, ang)
+
+    def force_to_parent(self, R, p, f, n):
+        """liMi acting on a child force (f, n)."""
+        fp = ca.mtimes(R, f)
+        return fp, ca.mtimes(R, n) + ca.cross(p, fp)
+
+    def inertia_times(self, i: int, lin, ang):
+        """Spatial inertia of body i times a motion: (m·(v − c×w), I_c·w + c×f)."""
+        c = ca.DM(self.com[i])
+        f = self.mass[i] * (lin - ca.cross(c, ang))
+        return f, ca.mtimes(ca.DM(self.Ic[i]), ang) + ca.cross(c, f)
+
+    def inertia_matrix(self, i: int) -> np.ndarray:
+        """6×6 spatial inertia of body i (linear first)."""
+        m, c, Ic = self.mass[i], self.com[i], self.Ic[i]
+        cx = _skew(c)
+        out = np.zeros((6, 6))
+        out[:3, :3] = m * np.eye(3)
+        out[:3, 3:] = -m * cx
+        out[3:, :3] = m * cx
+        out[3:, 3:] = Ic - m * cx @ cx
+        return _clean(out)
+
+
+def _skew(v) -> np.ndarray:
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def _sx_skew(v):
+    return ca.vertcat(ca.horzcat(0, -v[2], v[1]), ca.horzcat(v[2], 0, -v[0]), ca.horzcat(-v[1], v[0], 0))
+
+
+def _motion_matrix_to_child(R, p):
+    """6×6 matrix X of liMi⁻¹ on motions (linear first): v_child = X·v_parent."""
+    Rt = R.T
+    return ca.vertcat(ca.horzcat(Rt, -ca.mtimes(Rt, _sx_skew(p))), ca.horzcat(ca.SX(3, 3), Rt))
+
+
+def casadi_rnea(model, name: str = "rnea") -> ca.Function:
+    """Recursive Newton–Euler inverse dynamics as a CasADi SX Function (q, v, a) -> tau, each (nv,),
+    matching pinocchio.rnea (gravity, armature) for a chain/tree of 1-DoF revolute joints."""
+    ch = _Chain(model)
+    q, v, a = ca.SX.sym("q", ch.n), ca.SX.sym("v", ch.n), ca.SX.sym("a", ch.n)
+    return ca.Function(name, [q, v, a], [_rnea_expr(ch, q, v, a)], ["q", "v", "a"], ["tau"])
+
+
+def _rnea_expr(ch: _Chain, q, v, a):
+    n = ch.n
+    zero = ca.SX.zeros(3, 1)
+    g = ca.DM(-ch.gravity)  # a0 = −gravity
+    vel, acc, frc, plc = [None] * n, [None] * n, [None] * n, [None] * n
+    for i in range(n):
+        k = ch.idx_v[i]
+        R, p = ch.placement(i, q[k])
+        plc[i] = (R, p)
+        S = ca.DM(ch.axes[i])
+        if ch.parents[i] < 0:
+            vl, va = zero, zero
+            al, aa = ch.motion_to_child(R, p, g, ca.DM.zeros(3, 1))
+        else:
+            vl, va = ch.motion_to_child(R, p, *vel[ch.parents[i]])
+            al, aa = ch.motion_to_child(R, p, *acc[ch.parents[i]])
+        va = va + S * v[k]
+        # a_i = X a_parent + S·a + v_i × (S·v)
+        al = al + ca.cross(vl, S * v[k])
+        aa = aa + S * a[k] + ca.cross(va, S * v[k])
+        vel[i], acc[i] = (vl, va), (al, aa)
+        fl, fa = ch.inertia_times(i, al, aa)
+        hl, ha = ch.inertia_times(i, vl, va)
+        # f_i = I a + v ×* (I v):  (w×h_l, w×h_a + v×h_l)
+        frc[i] = [fl + ca.cross(va, hl), fa + ca.cross(va, ha) + ca.cross(vl, hl)]
+    tau = [None] * n
+    for i in reversed(range(n)):
+        k = ch.idx_v[i]
+        tau[k] = ca.dot(ca.DM(ch.axes[i]), frc[i][1]) + ch.armature[k] * a[k]
+        par = ch.parents[i]
+        if par >= 0:
+            fl, fa = ch.force_to_parent(*plc[i], *frc[i])
+            frc[par][0] = frc[par][0] + fl
+            frc[par][1] = frc[par][1] + fa
+    return ca.vertcat(*tau)
+
+
+def casadi_aba(model, name: str = "aba") -> ca.Function:
+    """Articulated-body forward dynamics as a CasADi SX Function (q, v, tau) -> qdd, each (nv,),
+    matching pinocchio.aba (gravity, armature) for a chain/tree of 1-DoF revolute joints."""
+    ch = _Chain(model)
+    q, v, tau = ca.SX.sym("q", ch.n), ca.SX.sym("v", ch.n), ca.SX.sym("tau", ch.n)
+    return ca.Function(name, [q, v, tau], [_aba_expr(ch, q, v, tau)], ["q", "v", "tau"], ["qdd"])
+
+
+def _aba_expr(ch: _Chain, q, v, tau):
+    n = ch.n
+    X, Sv, c, vel, IA, pA = [None] * n, [None] * n, [None] * n, [None] * n, [None] * n, [None] * n
+    for i in range(n):
+        k = ch.idx_v[i]
+        R, p = ch.placement(i, q[k])
+        X[i] = _motion_matrix_to_child(R, p)
+        Sv[i] = ca.DM(np.concatenate([np.zeros(3), ch.axes[i]]))
+        vj = Sv[i] * v[k]
+        vi = vj if ch.parents[i] < 0 else ca.mtimes(X[i], vel[ch.parents[i]]) + vj
+        vel[i] = vi
+        vl, va = vi[:3], vi[3:]
+        # c = v × vj (motion cross product), vj purely angular
+        c[i] = ca.vertcat(ca.cross(vl, vj[3:]), ca.cross(va, vj[3:]))
+        IA[i] = ca.SX(ca.DM(ch.inertia_matrix(i)))
+        hl, ha = ch.inertia_times(i, vl, va)
+        pA[i] = ca.vertcat(ca.cross(va, hl), ca.cross(va, ha) + ca.cross(vl, hl))
+    U, D, u = [None] * n, [None] * n, [None] * n
+    for i in reversed(range(n)):
+        k = ch.idx_v[i]
+        U[i] = IA[i][:, 3:] @ ca.DM(ch.axes[i])
+        D[i] = ca.dot(ca.DM(ch.axes[i]), U[i][3:]) + ch.armature[k]
+        u[i] = tau[k] - ca.dot(ca.DM(ch.axes[i]), pA[i][3:])
+        par = ch.parents[i]
+        if par >= 0:
+            Ia = IA[i] - ca.mtimes(U[i], U[i].T) / D[i]
+            pa = pA[i] + ca.mtimes(Ia, c[i]) + U[i] * (u[i] / D[i])
+            IA[par] = IA[par] + ca.mtimes([X[i].T, Ia, X[i]])
+            pA[par] = pA[par] + ca.mtimes(X[i].T, pa)
+    qdd, acc = [None] * n, [None] * n
+    a0 = ca.DM(np.concatenate([-ch.gravity, np.zeros(3)]))
+    for i in range(n):
+        k = ch.idx_v[i]
+        ap = a0 if ch.parents[i] < 0 else acc[ch.parents[i]]
+        ai = ca.mtimes(X[i], ap) + c[i]
+        qdd[k] = (u[i] - ca.dot(U[i], ai)) / D[i]
+        acc[i] = ai + Sv[i] * qdd[k]
+    return ca.vertcat(*qdd)
+
+
+def with_payload(model, mass_kg: float, frame: str = "ee"):
+    """A copy of a pinocchio.Model with a point mass mass_kg [kg] at the origin of `frame`."""
+    import pinocchio as pin
+
+    from .errors import ParameterError
+
+    if not (np.isfinite(mass_kg) and mass_kg >= 0.0):
+        raise ParameterError("mass_kg", mass_kg, "finite and >= 0", "with_payload")
+    out = pin.Model(model)
+    if mass_kg == 0.0:
+        return out
+    if not out.existFrame(frame):
+        raise ParameterError("frame", frame, f"a frame of model '{model.name}'", "with_payload")
+    fr = out.frames[out.getFrameId(frame)]
+    placement = pin.SE3(np.eye(3), _clean(fr.placement.translation))
+    point = pin.Inertia(float(mass_kg), np.zeros(3), np.zeros((3, 3)))
+    out.appendBodyToJoint(fr.parentJoint, point, placement)
+    return out
+
+
+class ArmDynamics:
+    """Whole-arm dynamics x = [q, v, p], u = pd (layout of nmpc_arm.pneumatics) as CasADi Functions.
+
+    M(q)·q̈ + C(q, q̇)·q̇ + g(q) = tau_pneu(q, q̇, p) (rigid bodies from the pinocchio model, the
+    pneumatic joint torques from ArmPneumatics), ṗ = −alpha·p + beta·pd.
+
+    f: (x, u) -> xdot (nx,), explicit form through ABA.
+    f_implicit: (x, a, u) -> rnea(q, v, a) − tau_pneu(q, v, p) (n,), zero on the dynamics; the
+    inverse-dynamics form used by the NMPC transcription (no symbolic mass-matrix inverse).
+    payload_kg [kg]: a point mass at the 'ee' frame, part of the model.
+    """
+
+    def __init__(self, params, payload_kg: float = 0.0) -> None:
+        from .pneumatics import ArmPneumatics
+
+        self.params = params
+        self.payload_kg = float(payload_kg)
+        self.model = with_payload(params.build_model(), self.payload_kg)
+        self.pneumatics = pn = ArmPneumatics(params)
+        self.n, self.na, self.nx, self.nu = pn.n, pn.na, pn.nx, pn.nu
+        self.rnea = casadi_rnea(self.model)
+        self.aba = casadi_aba(self.model)
+        x, u, a = ca.SX.sym("x", self.nx), ca.SX.sym("u", self.nu), ca.SX.sym("a", self.n)
+        q, v, p = pn.split(x)
+        tau = pn.torque(q, v, p)
+        xdot = ca.vertcat(v, self.aba(q, v, tau), pn.pressure_rate(p, u))
+        self.f = ca.Function("f", [x, u], [xdot], ["x", "u"], ["xdot"])
+        self.f_implicit = ca.Function(
+            "f_implicit", [x, a, u], [self.rnea(q, v, a) - tau], ["x", "a", "u"], ["res"])
+        self._jac = ca.Function(
+            "f_jac", [x, u], [ca.jacobian(xdot, x), ca.jacobian(xdot, u)], ["x", "u"], ["A", "B"])
+        qs = ca.SX.sym("q", self.n)
+        self._gravity = ca.Function("g", [qs], [self.rnea(qs, ca.DM.zeros(self.n), ca.DM.zeros(self.n))])
+
+    # ------------------------------------------------------------------ numeric helpers
+    def xdot(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """State derivative (nx,) at x (nx,), u (nu,)."""
+        return np.asarray(self.f(x, u), dtype=float).reshape(-1)
+
+    def linearize(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Jacobians A = ∂f/∂x (nx, nx), B = ∂f/∂u (nx, nu) at (x, u)."""
+        A, B = self._jac(x, u)
+        return np.asarray(A, dtype=float), np.asarray(B, dtype=float)
+
+    def gravity_torque(self, q: np.ndarray) -> np.ndarray:
+        """g(q) [N·m] (n,): the torque the joints must supply to hold q against gravity."""
+        return np.asarray(self._gravity(q), dtype=float).reshape(-1)
+
+    def static_pressures(self, q: np.ndarray, p_mean_kpa: float = 50.0) -> np.ndarray:
+        """Bladder pressures (nu,) [kPa] that hold the actuated joints at q (n,) against stiffness and
+        gravity (the passive joint is not held). Not clipped to limits."""
+        return self.pneumatics.static_pressures(q, self.gravity_torque(q), p_mean_kpa)
+
+    def rk4_step(self, dt_s: float, substeps: int = 1) -> ca.Function:
+        """(x, u) -> x after dt_s [s] with `substeps` RK4 steps of the explicit model (u held)."""
+        x, u = ca.SX.sym("x", self.nx), ca.SX.sym("u", self.nu)
+        h, xk = dt_s / substeps, x
+        for _ in range(substeps):
+            k1 = self.f(xk, u)
+            k2 = self.f(xk + 0.5 * h * k1, u)
+            k3 = self.f(xk + 0.5 * h * k2, u)
+            k4 = self.f(xk + h * k3, u)
+            xk = xk + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+        return ca.Function("rk4", [x, u], [xk], ["x", "u"], ["x_next"])
+
+    def eigen_rates(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """|λ| [1/s] of the linearisation's eigenvalues at (x, u), sorted descending (stiffness check:
+        a fixed-step integrator needs |λ|·dt inside its stability region)."""
+        return np.sort(np.abs(np.linalg.eigvals(self.linearize(x, u)[0])))[::-1]
