@@ -28,8 +28,9 @@ class DHRow:
     def __post_init__(self) -> None:
         for name in ("a", "alpha", "d", "theta_offset"):
             v = getattr(self, name)
-            if not np.isfinite(v):
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.number)) or not np.isfinite(v):
                 raise ParameterError(name, v, "a finite number", "DHRow")
+            object.__setattr__(self, name, float(v))
 
     def fixed_transform(self) -> pin.SE3:
         """The constant part Rz(theta_offset)·Tz(d)·Tx(a)·Rx(alpha) of this row."""
@@ -49,8 +50,11 @@ class LinkBody:
     inertia_kgm2: tuple[float, float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
     def __post_init__(self) -> None:
-        if not (np.isfinite(self.mass_kg) and self.mass_kg >= 0.0):
-            raise ParameterError("mass_kg", self.mass_kg, "finite and >= 0", "LinkBody")
+        m = self.mass_kg
+        is_real = isinstance(m, (int, float, np.number)) and not isinstance(m, bool)
+        if not (is_real and np.isfinite(m) and m >= 0.0):
+            raise ParameterError("mass_kg", m, "finite and >= 0", "LinkBody")
+        object.__setattr__(self, "mass_kg", float(m))
         if len(self.com_m) != 3 or not np.all(np.isfinite(self.com_m)):
             raise ParameterError("com_m", self.com_m, "3 finite numbers", "LinkBody")
         if len(self.inertia_kgm2) != 6 or not np.all(np.isfinite(self.inertia_kgm2)):

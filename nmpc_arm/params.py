@@ -111,6 +111,8 @@ class ArmParams:
 
     def __post_init__(self) -> None:
         where = f"ArmParams '{self.name}'"
+        if not isinstance(self.name, str) or not self.name:
+            raise ParameterError("name", self.name, "a non-empty string", "ArmParams")
         object.__setattr__(self, "dh", tuple(self.dh))
         object.__setattr__(self, "links", tuple(self.links))
         object.__setattr__(self, "joints", tuple(self.joints))
@@ -128,7 +130,8 @@ class ArmParams:
             raise ParameterError("joints", names, "at least one actuated joint", where)
         for fname in ("ee_offset_m", "gravity_m_s2", "base_rpy_rad"):
             v = getattr(self, fname)
-            if len(v) != 3 or not np.all(np.isfinite(v)):
+            if len(v) != 3 or not all(isinstance(x, (int, float)) and not isinstance(x, bool)
+                                      and math.isfinite(x) for x in v):
                 raise ParameterError(fname, v, "3 finite numbers", where)
             object.__setattr__(self, fname, tuple(float(x) for x in v))
 
@@ -300,6 +303,30 @@ def save_params(params: ArmParams, path: str | Path) -> Path:
     return path
 
 
+def _is_number(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _check_toml_type(path, key: str, value: Any, annotation: Any) -> None:
+    """Raise ParameterFileError(path, key) unless a TOML value has the type a field annotation names
+    ('float', 'str', 'bool' or 'tuple[float, ...]' of a fixed length)."""
+    ann = str(annotation)
+    if ann == "float":
+        ok, want = _is_number(value), "a number"
+    elif ann == "str":
+        ok, want = isinstance(value, str), "a string"
+    elif ann == "bool":
+        ok, want = isinstance(value, bool), "true or false"
+    elif ann.startswith("tuple["):
+        size = ann.count("float")
+        ok = isinstance(value, list) and len(value) == size and all(_is_number(v) for v in value)
+        want = f"an array of {size} numbers"
+    else:
+        return
+    if not ok:
+        raise ParameterFileError(path, key, f"expected {want}, got {value!r}")
+
+
 def _take(table: dict, cls, path, key_prefix: str):
     names = {f.name for f in fields(cls)}
     unknown = set(table) - names
@@ -309,10 +336,15 @@ def _take(table: dict, cls, path, key_prefix: str):
     missing = required - set(table)
     if missing:
         raise ParameterFileError(path, f"{key_prefix}.{sorted(missing)[0]}", "missing")
+    for f in fields(cls):
+        if f.name in table:
+            _check_toml_type(path, f"{key_prefix}.{f.name}", table[f.name], f.type)
     kwargs = {k: tuple(v) if isinstance(v, list) else v for k, v in table.items()}
     try:
         return cls(**kwargs)
-    except (ParameterError, TypeError, ValueError) as exc:
+    except ParameterError as exc:
+        raise ParameterFileError(path, f"{key_prefix}.{exc.field}", str(exc)) from exc
+    except (TypeError, ValueError) as exc:
         raise ParameterFileError(path, key_prefix, str(exc)) from exc
 
 
@@ -328,8 +360,14 @@ def params_from_dict(data: dict[str, Any], path: Any = "<dict>") -> ArmParams:
             raise ParameterFileError(path, key, "missing")
     if not isinstance(data["joints"], list) or not data["joints"]:
         raise ParameterFileError(path, "joints", "must be a non-empty array of tables [[joints]]")
+    _check_toml_type(path, "name", data["name"], "str")
+    for key in ("ee_offset_m", "gravity_m_s2", "base_rpy_rad"):
+        if key in data:
+            _check_toml_type(path, key, data[key], "tuple[float, float, float]")
     joints, dh, links = [], [], []
     for i, jt in enumerate(data["joints"]):
+        if not isinstance(jt, dict):
+            raise ParameterFileError(path, f"joints[{i}]", f"expected a table, got {jt!r}")
         jt = dict(jt)
         for sub in ("dh", "link"):
             if sub not in jt or not isinstance(jt[sub], dict):

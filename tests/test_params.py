@@ -1,0 +1,217 @@
+"""Parameter sets: validation errors name field and value; TOML files round-trip bit-exactly; a
+malformed file raises ParameterFileError naming the file and the key."""
+
+from __future__ import annotations
+
+import copy
+import math
+import struct
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+import tomli_w
+
+from nmpc_arm.errors import ParameterError, ParameterFileError
+from nmpc_arm.kinematics import DHRow, LinkBody
+from nmpc_arm.params import (
+    SUPPLY_KPA,
+    ArmParams,
+    JointParams,
+    grub,
+    king_louie_arm,
+    load_params,
+    params_to_dict,
+    preset,
+    resolve_params,
+    save_params,
+)
+
+
+def _joint(**overrides) -> JointParams:
+    base = dict(name="j", gamma0_nm_per_kpa=0.1, gamma1_nm_per_kpa=0.1, k_stiff_nm_per_rad=5.0,
+                k_stiff_quad_nm_per_rad3=2.0, kd_nms_per_rad=2.0, alpha_per_s=15.0, beta_per_s=15.0)
+    return JointParams(**{**base, **overrides})
+
+
+# --------------------------------------------------------------------------- validation
+
+@pytest.mark.parametrize(
+    ("overrides", "field", "value_text"),
+    [
+        ({"kd_nms_per_rad": -0.5}, "kd_nms_per_rad", "-0.5"),
+        ({"k_stiff_nm_per_rad": -1.0}, "k_stiff_nm_per_rad", "-1.0"),
+        ({"k_stiff_quad_nm_per_rad3": -2.0}, "k_stiff_quad_nm_per_rad3", "-2.0"),
+        ({"p_max_kpa": 180.0}, "p_max_kpa", "180.0"),
+        ({"p_min_kpa": -5.0}, "p_min_kpa", "-5.0"),
+        ({"p_min_kpa": 50.0, "p_max_kpa": 50.0}, "p_max_kpa", "50.0"),
+        ({"q_min_rad": 0.5, "q_max_rad": 0.5}, "q_max_rad", "0.5"),
+        ({"q_min_rad": 1.0, "q_max_rad": -1.0}, "q_max_rad", "-1.0"),
+        ({"alpha_per_s": 0.0}, "alpha_per_s", "0.0"),
+        ({"gamma0_nm_per_kpa": -0.1}, "gamma0_nm_per_kpa", "-0.1"),
+        ({"slew_kpa_per_s": 0.0}, "slew_kpa_per_s", "0.0"),
+        ({"kd_nms_per_rad": float("nan")}, "kd_nms_per_rad", "nan"),
+        ({"beta_per_s": "fast"}, "beta_per_s", "'fast'"),
+        ({"alpha_per_s": True}, "alpha_per_s", "True"),
+        ({"actuated": 1}, "actuated", "1"),
+        ({"name": ""}, "name", "''"),
+    ],
+)
+def test_joint_validation_names_field_and_value(overrides, field, value_text):
+    with pytest.raises(ParameterError) as exc:
+        _joint(**overrides)
+    assert exc.value.field == field
+    assert f"{field} = {value_text}" in str(exc.value)
+
+
+def test_p_max_error_names_the_supply():
+    with pytest.raises(ParameterError, match=rf"p_max_kpa = 172.5 .*supply pressure {SUPPLY_KPA} kPa"):
+        _joint(p_max_kpa=172.5)
+    assert _joint(p_max_kpa=SUPPLY_KPA).p_max_kpa == SUPPLY_KPA  # the limit itself is allowed
+
+
+def test_passive_joint_with_gammas_rejected():
+    with pytest.raises(ParameterError, match=r"gamma1_nm_per_kpa = 0.2 .*passive joint") as exc:
+        _joint(gamma0_nm_per_kpa=0.0, gamma1_nm_per_kpa=0.2, actuated=False)
+    assert exc.value.field == "gamma1_nm_per_kpa"
+    passive = _joint(gamma0_nm_per_kpa=0.0, gamma1_nm_per_kpa=0.0, alpha_per_s=0.0, beta_per_s=0.0,
+                     actuated=False)
+    assert not passive.actuated
+
+
+def test_arm_validation():
+    arm = grub()
+    j2 = replace(arm.joints[0], name="second")
+    with pytest.raises(ParameterError, match=r"dh = '1 rows' .*one row per joint \(2\)") as exc:
+        replace(arm, joints=(arm.joints[0], j2), links=arm.links * 2)
+    assert exc.value.field == "dh"
+    with pytest.raises(ParameterError, match=r"links = '2 bodies' .*one body per joint \(1\)"):
+        replace(arm, links=arm.links * 2)
+    with pytest.raises(ParameterError, match="unique joint names"):
+        replace(arm, dh=arm.dh * 2, links=arm.links * 2, joints=arm.joints * 2)
+    with pytest.raises(ParameterError, match="at least one joint"):
+        replace(arm, dh=(), links=(), joints=())
+    passive = JointParams("p", 0.0, 0.0, 1.0, 0.0, 1.0, 0.0, 0.0, actuated=False)
+    with pytest.raises(ParameterError, match="at least one actuated joint"):
+        replace(arm, joints=(passive,))
+    with pytest.raises(ParameterError, match=r"ee_offset_m = \(0.0, 0.0\)"):
+        replace(arm, ee_offset_m=(0.0, 0.0))
+    with pytest.raises(ParameterError, match=r"gravity_m_s2 = \(0.0, 0.0, inf\)"):
+        replace(arm, gravity_m_s2=(0.0, 0.0, math.inf))
+    with pytest.raises(ParameterError, match="name"):
+        replace(arm, name="")
+
+
+def test_presets_by_name():
+    assert preset("grub") == grub() and resolve_params("king_louie_arm") == king_louie_arm()
+    with pytest.raises(ParameterError, match=r"preset = 'no_such_arm'"):
+        preset("no_such_arm")
+    arm = king_louie_arm()
+    assert arm.n_joints == 6 and arm.n_actuated == 5 and arm.actuated_indices == (1, 2, 3, 4, 5)
+    assert not arm.joints[0].actuated and arm.joint_names[0] == "shoulder_passive"
+
+
+# --------------------------------------------------------------------------- TOML round trip
+
+def _bits(obj):
+    """Every leaf as exact bits (float -> IEEE-754 bytes, so -0.0 != 0.0 and nan == nan)."""
+    if isinstance(obj, dict):
+        return {k: _bits(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_bits(v) for v in obj]
+    if isinstance(obj, float):
+        return ("f", struct.pack("<d", obj))
+    return (type(obj).__name__, obj)
+
+
+@pytest.mark.parametrize("make", [grub, king_louie_arm])
+def test_toml_round_trip_is_bit_exact(tmp_path, make):
+    params = make()
+    path = save_params(params, tmp_path / "sub" / f"{params.name}.toml")
+    loaded = load_params(path)
+    assert loaded == params
+    assert _bits(params_to_dict(loaded)) == _bits(params_to_dict(params))
+    # and once more through the file: the text is a fixed point
+    again = save_params(loaded, tmp_path / "again.toml")
+    assert again.read_text() == path.read_text()
+    assert resolve_params(str(path)) == params
+
+
+def test_round_trip_keeps_awkward_floats(tmp_path):
+    """Values with no short decimal form survive exactly (0.1 + 0.2, 1/3, pi/7, tiny inertias)."""
+    arm = grub()
+    joint = replace(arm.joints[0], gamma0_nm_per_kpa=0.1 + 0.2, kd_nms_per_rad=1.0 / 3.0,
+                    q_max_rad=math.pi / 7.0)
+    link = LinkBody(1e-300 + 0.25, (1.0 / 3.0, -0.0, 5e-324), (1e-7, 1e-7, 1.5e-7, 0.0, 0.0, 0.0))
+    params = replace(arm, joints=(joint,), links=(link,), dh=(DHRow(math.e / 10, math.pi / 3, 0.0),))
+    loaded = load_params(save_params(params, tmp_path / "odd.toml"))
+    assert _bits(params_to_dict(loaded)) == _bits(params_to_dict(params))
+
+
+# --------------------------------------------------------------------------- malformed files
+
+def _write(tmp_path: Path, data: dict, name: str = "arm.toml") -> Path:
+    path = tmp_path / name
+    path.write_text(tomli_w.dumps(data))
+    return path
+
+
+def _base() -> dict:
+    return copy.deepcopy(params_to_dict(king_louie_arm()))
+
+
+def _assert_file_error(path: Path, key: str, reason_part: str = "") -> ParameterFileError:
+    with pytest.raises(ParameterFileError) as exc:
+        load_params(path)
+    assert exc.value.key == key and Path(exc.value.path) == path
+    assert str(path) in str(exc.value) and f"'{key}'" in str(exc.value)
+    assert reason_part in str(exc.value)
+    return exc.value
+
+
+def test_invalid_toml(tmp_path):
+    path = tmp_path / "broken.toml"
+    path.write_text('name = "grub"\njoints = [\n')
+    _assert_file_error(path, "-", "not valid TOML")
+
+
+def test_missing_file(tmp_path):
+    _assert_file_error(tmp_path / "nope.toml", "-", "file not found")
+
+
+@pytest.mark.parametrize(
+    ("mutate", "key", "reason_part"),
+    [
+        (lambda d: d["joints"][3].pop("kd_nms_per_rad"), "joints[3].kd_nms_per_rad", "missing"),
+        (lambda d: d["joints"][0]["dh"].pop("alpha"), "joints[0].dh.alpha", "missing"),
+        (lambda d: d["joints"][2].pop("link"), "joints[2].link", "missing"),
+        (lambda d: d.pop("joints"), "joints", "missing"),
+        (lambda d: d.pop("format_version"), "format_version", "expected 1"),
+        (lambda d: d["joints"][1].update(colour="red"), "joints[1].colour", "unknown key"),
+        (lambda d: d["joints"][1]["link"].update(volume_m3=1.0), "joints[1].link.volume_m3", "unknown key"),
+        (lambda d: d.update(payload_kg=0.5), "payload_kg", "unknown key"),
+        (lambda d: d["joints"][4].update(kd_nms_per_rad=-1.0), "joints[4].kd_nms_per_rad", "-1.0"),
+        (lambda d: d["joints"][2].update(p_max_kpa=200.0), "joints[2].p_max_kpa", "supply pressure"),
+        (lambda d: d["joints"][5].update(q_min_rad=2.0), "joints[5].q_max_rad", "q_min_rad = 2.0"),
+        (lambda d: d["joints"][0].update(gamma0_nm_per_kpa=0.1), "joints[0].gamma0_nm_per_kpa", "passive"),
+        (lambda d: d["joints"][1]["link"].update(mass_kg=-0.3), "joints[1].link.mass_kg", "-0.3"),
+        (lambda d: d["joints"][1].update(kd_nms_per_rad="2"), "joints[1].kd_nms_per_rad", "a number"),
+        (lambda d: d["joints"][1].update(actuated="yes"), "joints[1].actuated", "true or false"),
+        (lambda d: d["joints"][1]["dh"].update(a=True), "joints[1].dh.a", "expected a number"),
+        (lambda d: d["joints"][1]["link"].update(com_m=[0.0, 0.1]), "joints[1].link.com_m", "3 numbers"),
+        (lambda d: d.update(gravity_m_s2="down"), "gravity_m_s2", "3 numbers"),
+        (lambda d: d.update(name=7), "name", "expected a string"),
+        (lambda d: d.update(joints=[1, 2]), "joints[0]", "expected a table"),
+    ],
+)
+def test_malformed_file_names_file_and_key(tmp_path, mutate, key, reason_part):
+    data = _base()
+    mutate(data)
+    _assert_file_error(_write(tmp_path, data), key, reason_part)
+
+
+def test_wrong_dh_count_is_impossible_in_a_file_but_caught_in_code():
+    """A file carries one dh table per joint, so the count can only go wrong in code."""
+    arm = king_louie_arm()
+    with pytest.raises(ParameterError, match=r"dh = '5 rows' .*one row per joint \(6\)"):
+        ArmParams(name="x", dh=arm.dh[:5], links=arm.links, joints=arm.joints)
