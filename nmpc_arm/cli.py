@@ -11,6 +11,7 @@ import sys
 COMMAND_MODULES = (
     "nmpc_arm.commands.info",
     "nmpc_arm.commands.urdf",
+    "nmpc_arm.commands.view",
 )
 
 
