@@ -15,6 +15,7 @@ subprocess with both its ZeroMQ socket and its web server bound to 127.0.0.1.
 
 from __future__ import annotations
 
+import atexit
 import io
 import os
 import subprocess
@@ -413,7 +414,8 @@ class LocalViewer:
         self._stderr = tempfile.TemporaryFile()
         self._proc = subprocess.Popen(
             [sys.executable, "-u", "-c", "from nmpc_arm.viz import serve_localhost; serve_localhost()"],
-            stdout=subprocess.PIPE, stderr=self._stderr, env=env, start_new_session=True)
+            stdout=subprocess.PIPE, stderr=self._stderr, env=env)
+        atexit.register(self.close)
         urls = {}
         while len(urls) < 2:
             line = self._proc.stdout.readline().decode().strip()
@@ -429,6 +431,7 @@ class LocalViewer:
         self.vis = meshcat.Visualizer(zmq_url=self.zmq_url)
 
     def close(self) -> None:
+        """Stop the server (idempotent)."""
         if self._proc.poll() is None:
             self._proc.terminate()
             try:

@@ -4,6 +4,8 @@ a self-contained HTML animation; with no log, the arm at q = 0 (or --q-deg)."""
 from __future__ import annotations
 
 import argparse
+import signal
+import sys
 import threading
 
 import numpy as np
@@ -58,6 +60,8 @@ def run(args: argparse.Namespace) -> int:
             viz.pose_html(params, q, goal, path=args.html)
         print(f"wrote {args.html}")
     else:
+        # SIGTERM as SystemExit, so that leaving the `with` block stops the server subprocess
+        signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))
         with viz.LocalViewer() as viewer:
             summary["web_url"] = viewer.web_url
             print(f"open {viewer.web_url} (served on 127.0.0.1 only)")
