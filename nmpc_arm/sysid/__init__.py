@@ -1,0 +1,19 @@
+"""System identification: from logged open-loop experiments to the controllers' ArmParams.
+
+data: ExperimentLog, excitation signals; pressure: first-order alpha, beta per bladder; mechanics:
+torque gains, stiffness law, damping (least squares, then Nelder–Mead on the simulated-angle error);
+identify: the pipeline and SysidResult; report: markdown + PNG figures; simulate: forward simulations.
+"""
+
+from .data import ExperimentLog, InsufficientExcitationError, excitation, slew_limit
+from .identify import SysidResult, bladder_names, excite_and_log, identify, run_plant
+from .mechanics import INERTIA_NAME, THETA_NAMES, JointFit, fit_joints, smooth, torque_regressor
+from .pressure import PressureFit, fit_bladder, fit_pressures, simulate_pressure
+from .simulate import NOISE_OFF, SensorNoise, simulate_log, simulate_model
+
+__all__ = [
+    "ExperimentLog", "InsufficientExcitationError", "excitation", "slew_limit", "SysidResult", "bladder_names",
+    "excite_and_log", "identify", "run_plant", "INERTIA_NAME", "THETA_NAMES", "JointFit", "fit_joints", "smooth",
+    "torque_regressor", "PressureFit", "fit_bladder", "fit_pressures", "simulate_pressure", "NOISE_OFF",
+    "SensorNoise", "simulate_log", "simulate_model",
+]

@@ -1,0 +1,146 @@
+"""The identification pipeline: excitation → log → pressure and joint fits → an ArmParams."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from ..params import ArmParams
+from .data import ExperimentLog, excitation
+from .mechanics import INERTIA_NAME, JointFit, fit_joints
+from .pressure import PressureFit, fit_pressures
+from .simulate import NOISE_OFF, SensorNoise
+
+
+def bladder_names(params: ArmParams) -> list[str]:
+    """'<joint>.P0', '<joint>.P1' for each actuated joint (the interleaved column order)."""
+    return [f"{j.name}.P{b}" for j in params.actuated_joints() for b in (0, 1)]
+
+
+@dataclass(frozen=True)
+class SysidResult:
+    """identified: nominal with the refined joint values; least_squares: with the least-squares ones;
+    joints: one JointFit per joint; pressures: one PressureFit per bladder (alpha, beta of a joint in
+    the ArmParams = mean of its two bladders)."""
+
+    nominal: ArmParams
+    identified: ArmParams
+    least_squares: ArmParams
+    joints: tuple[JointFit, ...]
+    pressures: tuple[PressureFit, ...]
+
+    def table(self, truth: ArmParams | None = None) -> list[dict]:
+        """One row per estimate: joint, parameter, least_squares, refined, truth, rel_error_pct."""
+        rows = []
+        tj = {j.name: j for j in truth.joints} if truth is not None else {}
+        for fit in self.joints:
+            for name in fit.names:
+                t = 1.0 if name == INERTIA_NAME else (getattr(tj[fit.joint], name) if fit.joint in tj else None)
+                rows.append(_row(fit.joint, name, fit.value(name, False), fit.value(name, True), t))
+        by_joint = {}
+        for pf in self.pressures:
+            by_joint.setdefault(pf.bladder.rsplit(".", 1)[0], []).append(pf)
+        for joint, fits in by_joint.items():
+            for attr, ls_attr in (("alpha_per_s", "alpha_ls_per_s"), ("beta_per_s", "beta_ls_per_s")):
+                t = getattr(tj[joint], attr) if joint in tj else None
+                for pf in fits:
+                    rows.append(_row(joint, f"{attr} ({pf.bladder.rsplit('.', 1)[1]})", getattr(pf, ls_attr),
+                                     getattr(pf, attr), t))
+        return rows
+
+    def to_dict(self, truth: ArmParams | None = None) -> dict:
+        """Plain dict for the results JSON: estimates table, fit quality per joint and bladder."""
+        return {
+            "estimates": self.table(truth),
+            "joints": [{"joint": f.joint, "cond": f.cond, "mae_ls_deg": np.degrees(f.mae_ls_rad),
+                        "mae_refined_deg": np.degrees(f.mae_refined_rad), "evaluations": f.evaluations}
+                       for f in self.joints],
+            "pressures": [{"bladder": p.bladder, "vaf_pct": p.vaf_pct, "rms_kpa": p.rms_kpa} for p in self.pressures],
+            "max_rel_error_pct": _max_rel(self.table(truth)),
+        }
+
+
+def _row(joint, name, ls, ref, truth) -> dict:
+    rel = None if truth in (None, 0.0) else 100.0 * (ref - truth) / abs(truth)
+    rel_ls = None if truth in (None, 0.0) else 100.0 * (ls - truth) / abs(truth)
+    return {"joint": joint, "parameter": name, "least_squares": float(ls), "refined": float(ref),
+            "truth": None if truth is None else float(truth), "rel_error_pct": rel, "rel_error_ls_pct": rel_ls}
+
+
+def _max_rel(rows) -> float | None:
+    vals = [abs(r["rel_error_pct"]) for r in rows if r["rel_error_pct"] is not None]
+    return max(vals) if vals else None
+
+
+def _joint_params(nominal: ArmParams, fits, pressures, refined: bool) -> ArmParams:
+    alpha_beta = {}
+    for pf in pressures:
+        joint = pf.bladder.rsplit(".", 1)[0]
+        a, b = (pf.alpha_per_s, pf.beta_per_s) if refined else (pf.alpha_ls_per_s, pf.beta_ls_per_s)
+        alpha_beta.setdefault(joint, []).append((a, b))
+    joints = []
+    for jp, fit in zip(nominal.joints, fits, strict=True):
+        values = {n: max(0.0, fit.value(n, refined)) for n in fit.names if n != INERTIA_NAME}
+        if jp.name in alpha_beta:
+            a, b = np.mean(alpha_beta[jp.name], axis=0)
+            values.update(alpha_per_s=float(a), beta_per_s=float(b))
+        joints.append(replace(jp, **values))
+    suffix = "identified" if refined else "least_squares"
+    return nominal.with_joints(joints, name=f"{nominal.name}_{suffix}")
+
+
+def identify(nominal: ArmParams, log: ExperimentLog, *, identify_inertia: bool = False, refine: bool = True,
+             fixed: dict[str, tuple[str, ...]] | None = None, max_evaluations: int = 1500) -> SysidResult:
+    """Fit pressure dynamics and joint parameters of `nominal`'s arm to a log (see mechanics.fit_joints
+    for the options). nominal provides the known geometry and inertia, limits, and the values of
+    parameters held fixed; the identified ArmParams is nominal with the estimated values."""
+    log.check_matches(nominal)
+    pressures = tuple(fit_pressures(log, bladder_names(nominal)))
+    fits = tuple(fit_joints(nominal, log, identify_inertia=identify_inertia, refine=refine, fixed=fixed,
+                            max_evaluations=max_evaluations))
+    return SysidResult(nominal, _joint_params(nominal, fits, pressures, True),
+                       _joint_params(nominal, fits, pressures, False), fits, pressures)
+
+
+def run_plant(params: ArmParams, pd_kpa: np.ndarray, dt_s: float, *, noise: SensorNoise = NOISE_OFF,
+              seed: int = 0, config=None) -> ExperimentLog:
+    """Command pd (N, 2·na) [kPa] open loop on nmpc_arm.plant.Plant (true params), one row per dt_s [s];
+    log q and p at each command time (before the command is applied), with Gaussian sensor noise."""
+    from ..plant import Plant
+
+    plant = Plant(params, config, seed=seed)
+    pd = np.asarray(pd_kpa, dtype=float)
+    q, p = np.empty((len(pd), params.n_joints)), np.empty(pd.shape)
+    for k in range(len(pd)):
+        q[k], p[k] = plant.q, plant.p
+        plant.set_command(pd[k])
+        plant.advance(dt_s)
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 1]))
+    q = q + noise.q_std_rad * rng.standard_normal(q.shape)
+    p = p + noise.p_std_kpa * rng.standard_normal(p.shape)
+    return ExperimentLog(np.arange(len(pd)) * dt_s, q, p, pd)
+
+
+def excite_and_log(params: ArmParams, seconds: float, *, dt_s: float = 1.0 / 300.0, noise: SensorNoise = NOISE_OFF,
+                   seed: int = 0, plant: str = "plant") -> ExperimentLog:
+    """The standard experiment: 'mixed' excitation on every actuated joint at once (after a per-joint
+    step section for the arm), run on the plant ('plant': nmpc_arm.plant; 'ideal': simulate.simulate_log)."""
+    from .simulate import simulate_log
+
+    if len(params.actuated_indices) > 1:
+        per = seconds / 3 / len(params.actuated_indices)
+        parts = [excitation(params, per, dt_s, kind="steps", joints=(i,), seed=seed + 10 + i)
+                 for i in params.actuated_indices]
+        parts.append(excitation(params, seconds - per * len(parts), dt_s, kind="mixed", seed=seed))
+        pd = np.vstack(parts)
+    else:
+        pd = excitation(params, seconds, dt_s, kind="mixed", seed=seed)
+    from ..pneumatics import ArmPneumatics
+    from .data import slew_limit
+
+    pn = ArmPneumatics(params)
+    pd = slew_limit(pd, dt_s, pn.slew_kpa_per_s(), start_kpa=pn.pressure_limits_kpa()[0])
+    if plant == "ideal":
+        return simulate_log(params, pd, dt_s, noise=noise, seed=seed)
+    return run_plant(params, pd, dt_s, noise=noise, seed=seed)

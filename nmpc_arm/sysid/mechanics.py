@@ -1,0 +1,274 @@
+"""Joint torque gains, stiffness law and damping from logged angles and pressures.
+
+Per joint i (pneumatics.joint_torque, the one model):
+    τ_i = γ0·P0 − γ1·P1 − (k0 + k2·q_i²)·q_i − kd·q̇_i,
+    M(q)·q̈ + C(q, q̇)·q̇ + g(q) = τ                               (M, C, g from params.build_model()).
+τ_i is linear in θ_i = (γ0, γ1, k0, k2, kd), so its regressor columns are joint_torque evaluated at unit
+parameter vectors. Rigid-body terms come from Pinocchio's RNEA along the smoothed measured trajectory
+(q̇, q̈ by Savitzky–Golay differentiation), which fixes the scale of θ through the *known* inertia and
+gravity. Optionally (identify_inertia) a factor c_i on the joint's own M_ii·q̈_i is estimated too; then
+only gravity and the coupling terms fix the scale (weakly for the grub, whose gravity torque m·g·l·sin q
+is nearly a linear-plus-cubic stiffness — see docs/sysid.md).
+
+Two stages, as in the paper: (1) linear least squares (equation error), (2) gradient-free refinement
+(Nelder–Mead) of the mean absolute error between simulated and measured angle, each joint simulated
+on its own with the measured pressures and the coupling/gravity torque of the measured trajectory.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+import pinocchio as pin
+from scipy.optimize import minimize
+from scipy.signal import savgol_filter
+
+from ..errors import ParameterError
+from ..params import ArmParams, JointParams
+from ..pneumatics import joint_torque
+from .data import ExperimentLog, InsufficientExcitationError
+
+THETA_NAMES = ("gamma0_nm_per_kpa", "gamma1_nm_per_kpa", "k_stiff_nm_per_rad", "k_stiff_quad_nm_per_rad3",
+               "kd_nms_per_rad")
+INERTIA_NAME = "inertia_factor"
+COND_LIMIT = 1e3  # condition number of the column-normalised regressor above which we refuse to fit
+
+
+@dataclass(frozen=True)
+class _ThetaJoint:
+    """Duck-typed stand-in for JointParams holding any numbers (or CasADi symbols) as θ, so that
+    pneumatics.joint_torque evaluates the one torque law for regressors and symbolic simulation."""
+
+    gamma0_nm_per_kpa: object
+    gamma1_nm_per_kpa: object
+    k_stiff_nm_per_rad: object
+    k_stiff_quad_nm_per_rad3: object
+    kd_nms_per_rad: object
+
+    stiffness_nm_per_rad = JointParams.stiffness_nm_per_rad
+
+
+def theta_of(joint: JointParams) -> np.ndarray:
+    """θ (5,) of a joint in THETA_NAMES order."""
+    return np.array([getattr(joint, n) for n in THETA_NAMES])
+
+
+def torque_regressor(q: np.ndarray, v: np.ndarray, p0: np.ndarray, p1: np.ndarray) -> np.ndarray:
+    """Y (N, 5) with joint_torque(joint, q, v, p0, p1) = Y @ theta_of(joint) (arrays (N,))."""
+    cols = [joint_torque(_ThetaJoint(*np.eye(5)[c]), q, v, p0, p1) for c in range(5)]
+    return np.column_stack([np.broadcast_to(c, np.shape(q)) for c in cols])
+
+
+@dataclass(frozen=True)
+class Smoothed:
+    """Savitzky–Golay smoothed angles, velocities, accelerations (N, n) [rad, rad/s, rad/s²]."""
+
+    q: np.ndarray
+    v: np.ndarray
+    a: np.ndarray
+    window: int
+
+
+def smooth(log: ExperimentLog, window_s: float = 0.1, polyorder: int = 4) -> Smoothed:
+    """q, q̇, q̈ by Savitzky–Golay filtering over window_s [s] (odd number of samples >= polyorder + 2)."""
+    w = max(polyorder + 2, int(round(window_s / log.dt_s)))
+    w += 1 - w % 2
+    kw = dict(window_length=w, polyorder=polyorder, axis=0, delta=log.dt_s, mode="interp")
+    return Smoothed(savgol_filter(log.q_rad, deriv=0, **kw), savgol_filter(log.q_rad, deriv=1, **kw),
+                    savgol_filter(log.q_rad, deriv=2, **kw), w)
+
+
+@dataclass(frozen=True)
+class RigidBodyTerms:
+    """Along a trajectory: M_ii(q) (N, n) [kg·m²] and h (N, n) [N·m] = RNEA(q, q̇, q̈) − M_ii·q̈_i,
+    i.e. every rigid-body torque on joint i except its own inertial term."""
+
+    m_diag: np.ndarray
+    h: np.ndarray
+    tau: np.ndarray
+
+
+def rigid_body_terms(model: pin.Model, sm: Smoothed) -> RigidBodyTerms:
+    data = model.createData()
+    n_s, n = sm.q.shape
+    m_diag, tau = np.empty((n_s, n)), np.empty((n_s, n))
+    for k in range(n_s):
+        tau[k] = pin.rnea(model, data, sm.q[k], sm.v[k], sm.a[k])
+        m_diag[k] = np.diag(pin.crba(model, data, sm.q[k]))
+    return RigidBodyTerms(m_diag, tau - m_diag * sm.a, tau)
+
+
+@dataclass(frozen=True)
+class JointFit:
+    """Estimates of one joint: names (free parameters), theta_ls, theta_refined (len(names),),
+    cond (of the normalised regressor), mae_ls_rad, mae_refined_rad (simulated vs measured angle),
+    evaluations (of the refinement)."""
+
+    joint: str
+    names: tuple[str, ...]
+    theta_ls: np.ndarray
+    theta_refined: np.ndarray
+    cond: float
+    mae_ls_rad: float
+    mae_refined_rad: float
+    evaluations: int
+    q_sim_ls: np.ndarray = field(repr=False)
+    q_sim_refined: np.ndarray = field(repr=False)
+    v_sim_ls: np.ndarray = field(repr=False)
+    v_sim_refined: np.ndarray = field(repr=False)
+
+    def value(self, name: str, refined: bool = True) -> float:
+        return float((self.theta_refined if refined else self.theta_ls)[self.names.index(name)])
+
+
+def _bladders(params: ArmParams, i: int, log: ExperimentLog) -> tuple[np.ndarray, np.ndarray]:
+    if not params.joints[i].actuated:
+        z = np.zeros(log.n_samples)
+        return z, z
+    k = params.actuated_indices.index(i)
+    return log.p_kpa[:, 2 * k], log.p_kpa[:, 2 * k + 1]
+
+
+def least_squares_joint(y: np.ndarray, target: np.ndarray, names: tuple[str, ...], joint: str,
+                        cond_limit: float = COND_LIMIT) -> tuple[np.ndarray, float]:
+    """Solve y @ theta ≈ target with normalised columns; InsufficientExcitationError when the
+    condition number exceeds cond_limit (a column that the data does not excite)."""
+    norms = np.linalg.norm(y, axis=0)
+    if np.any(norms <= 1e-12 * max(1.0, norms.max())):
+        dead = names[int(np.argmin(norms))]
+        raise InsufficientExcitationError(f"joint '{joint}'", 0.0, cond_limit, f"regressor column {dead} is zero")
+    yn = y / norms
+    cond = float(np.linalg.cond(yn))
+    if not cond < cond_limit:
+        _, _, vt = np.linalg.svd(yn, full_matrices=False)
+        worst = names[int(np.argmax(np.abs(vt[-1])))]
+        raise InsufficientExcitationError(f"joint '{joint}'", cond, cond_limit,
+                                          f"regressor condition number (weakest direction mostly {worst})")
+    sol, *_ = np.linalg.lstsq(yn, target, rcond=None)
+    return sol / norms, cond
+
+
+class _JointSimulator:
+    """One joint's forward simulation (CasADi RK4) driven by measured pressures, M_ii(t) and h(t)
+    (linearly interpolated between samples); θ (6,) = (γ0, γ1, k0, k2, kd, c), inertia c·M_ii.
+    `block` samples are advanced per mapaccum iteration (the per-iteration overhead dominates)."""
+
+    def __init__(self, n_samples: int, dt_s: float, substeps: int = 2, block: int = 16) -> None:
+        x = ca.SX.sym("x", 2)
+        u = ca.SX.sym("u", 8, block)  # rows: p0_k, p0_k1, p1_k, p1_k1, m_k, m_k1, h_k, h_k1
+        th = ca.SX.sym("th", 6)
+        joint = _ThetaJoint(th[0], th[1], th[2], th[3], th[4])
+        h = dt_s / substeps
+        xk, outs = x, []
+        for b in range(block):
+            ub = u[:, b]
+
+            def f(xx, s, ub=ub):
+                lerp = [ub[2 * j] + s * (ub[2 * j + 1] - ub[2 * j]) for j in range(4)]
+                tau = joint_torque(joint, xx[0], xx[1], lerp[0], lerp[1])
+                return ca.vertcat(xx[1], (tau - lerp[3]) / (th[5] * lerp[2]))
+
+            for j in range(substeps):
+                s0, s1 = j / substeps, (j + 1) / substeps
+                k1 = f(xk, s0)
+                k2 = f(xk + 0.5 * h * k1, 0.5 * (s0 + s1))
+                k3 = f(xk + 0.5 * h * k2, 0.5 * (s0 + s1))
+                k4 = f(xk + h * k3, s1)
+                xk = xk + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+            outs.append(xk)
+        step = ca.Function("step", [x, u, th], [xk, ca.horzcat(*outs)])
+        self.block, self.n_steps = block, n_samples - 1
+        self.n_blocks = -(-self.n_steps // block)
+        self.run = step.mapaccum("run", self.n_blocks, [0], [0])
+
+    def simulate(self, x0: np.ndarray, u: np.ndarray, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(q (N,), v (N,)) from x0 = (q0, v0) and inputs u (8, N-1)."""
+        pad = self.n_blocks * self.block - self.n_steps
+        if pad:
+            u = np.hstack([u, np.repeat(u[:, -1:], pad, axis=1)])
+        _, xs = self.run(x0, u, theta)
+        xs = np.asarray(xs)[:, :self.n_steps]
+        xs = np.hstack([np.asarray(x0, dtype=float).reshape(2, 1), xs])
+        return xs[0], xs[1]
+
+
+def _sim_inputs(p0, p1, m_diag, h) -> np.ndarray:
+    rows = []
+    for sig in (p0, p1, m_diag, h):
+        rows += [sig[:-1], sig[1:]]
+    return np.vstack(rows)
+
+
+def fit_joints(params: ArmParams, log: ExperimentLog, *, identify_inertia: bool = False, refine: bool = True,
+               window_s: float = 0.1, cond_limit: float = COND_LIMIT, max_evaluations: int = 1500,
+               fixed: dict[str, tuple[str, ...]] | None = None) -> list[JointFit]:
+    """Least squares, then (refine) Nelder–Mead on the angle MAE, for every joint of params.
+
+    params: the arm whose geometry/inertia (build_model) is taken as known; its joint values are only
+    the defaults of parameters held fixed. fixed: joint name -> parameter names held at params' values
+    (default: a passive joint's gammas, which are 0, and its k2, which its small motion cannot excite).
+    identify_inertia: also estimate c in c·M_ii (reported as INERTIA_NAME).
+    """
+    log.check_matches(params)
+    model = params.build_model()
+    sm = smooth(log, window_s)
+    rb = rigid_body_terms(model, sm)
+    trim = slice(sm.window, log.n_samples - sm.window)
+    sim = _JointSimulator(log.n_samples, log.dt_s) if refine else None
+    fixed = dict(fixed or {})
+    out = []
+    for i, jp in enumerate(params.joints):
+        hold = fixed.get(jp.name, () if jp.actuated else THETA_NAMES[:2] + (THETA_NAMES[3],))
+        for name in hold:
+            if name not in THETA_NAMES:
+                raise ParameterError("fixed", name, f"one of {THETA_NAMES}", f"joint '{jp.name}'")
+        free = [c for c, name in enumerate(THETA_NAMES) if name not in hold]
+        p0, p1 = _bladders(params, i, log)
+        y_full = torque_regressor(sm.q[:, i], sm.v[:, i], p0, p1)
+        theta_all = np.append(theta_of(jp), 1.0)
+        target = rb.tau[:, i] - y_full[:, [c for c in range(5) if c not in free]] @ theta_all[
+            [c for c in range(5) if c not in free]]
+        y = y_full[:, free]
+        names = tuple(THETA_NAMES[c] for c in free)
+        if identify_inertia:
+            y = np.column_stack([y, -rb.m_diag[:, i] * sm.a[:, i]])
+            target = rb.h[:, i] + (target - rb.tau[:, i])
+            names += (INERTIA_NAME,)
+        est, cond = least_squares_joint(y[trim], target[trim], names, jp.name, cond_limit)
+        theta_ls = theta_all.copy()
+        theta_ls[free + ([5] if identify_inertia else [])] = est
+        if sim is None:
+            nan = np.full(log.n_samples, np.nan)
+            out.append(JointFit(jp.name, names, est, est.copy(), cond, np.nan, np.nan, 0, nan, nan, nan, nan))
+            continue
+        u = _sim_inputs(p0, p1, rb.m_diag[:, i], rb.h[:, i])
+        x0 = np.array([sm.q[0, i], sm.v[0, i]])
+        q_meas = log.q_rad[:, i]
+        idx = free + ([5] if identify_inertia else [])
+        scale = np.maximum(np.abs(est), 1e-3 * np.abs(est).max())
+
+        def theta_from(z, base=theta_ls, idx=idx, scale=scale):
+            th = base.copy()
+            th[idx] = base[idx] + scale * z
+            return th
+
+        def cost(z, u=u, x0=x0, q_meas=q_meas, theta_from=theta_from):
+            th = theta_from(z)
+            if np.any(th[2:] < 0) or np.any(th[:2] < 0) or th[5] <= 0:
+                return 1e3
+            q_sim, _ = sim.simulate(x0, u, th)
+            e = np.mean(np.abs(q_sim - q_meas))
+            return float(e) if np.isfinite(e) else 1e3
+
+        dim = len(idx)
+        simplex = np.vstack([np.zeros(dim), 0.05 * np.eye(dim)])
+        res = minimize(cost, np.zeros(dim), method="Nelder-Mead",
+                       options=dict(initial_simplex=simplex, xatol=1e-6, fatol=1e-9, maxfev=max_evaluations))
+        theta_ref = theta_from(res.x)
+        q_ls, v_ls = sim.simulate(x0, u, theta_ls)
+        q_ref, v_ref = sim.simulate(x0, u, theta_ref)
+        out.append(JointFit(jp.name, names, est, theta_ref[idx], cond, float(np.mean(np.abs(q_ls - q_meas))),
+                            float(res.fun), int(res.nfev), q_ls, q_ref, v_ls, v_ref))
+    return out
