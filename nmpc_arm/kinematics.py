@@ -8,7 +8,7 @@ Link i's body is attached to DH frame i.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
@@ -58,7 +58,8 @@ class LinkBody:
         if len(self.com_m) != 3 or not np.all(np.isfinite(self.com_m)):
             raise ParameterError("com_m", self.com_m, "3 finite numbers", "LinkBody")
         if len(self.inertia_kgm2) != 6 or not np.all(np.isfinite(self.inertia_kgm2)):
-            raise ParameterError("inertia_kgm2", self.inertia_kgm2, "6 finite numbers (ixx iyy izz ixy ixz iyz)", "LinkBody")
+            raise ParameterError("inertia_kgm2", self.inertia_kgm2,
+                                 "6 finite numbers (ixx iyy izz ixy ixz iyz)", "LinkBody")
         eig = np.linalg.eigvalsh(self.inertia_matrix())
         if eig.min() < -1e-12 or eig.max() > eig.sum() - eig.max() + 1e-9 * max(1.0, eig.max()):
             # Physical inertia: positive semi-definite and satisfying the triangle inequality.

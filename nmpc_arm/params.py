@@ -11,7 +11,8 @@ from __future__ import annotations
 import math
 import tomllib
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import MISSING as dataclasses_MISSING
+from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -68,13 +69,15 @@ class JointParams:
         nonneg = ("k_stiff_nm_per_rad", "k_stiff_quad_nm_per_rad3", "kd_nms_per_rad")
         for name in nonneg:
             if getattr(self, name) < 0.0:
-                raise ParameterError(name, getattr(self, name), ">= 0 (restoring stiffness / dissipative damping)", where)
+                raise ParameterError(name, getattr(self, name),
+                                     ">= 0 (restoring stiffness / dissipative damping)", where)
         if self.actuated:
             for name in ("gamma0_nm_per_kpa", "gamma1_nm_per_kpa", "alpha_per_s", "beta_per_s", "slew_kpa_per_s"):
                 if getattr(self, name) <= 0.0:
                     raise ParameterError(name, getattr(self, name), "> 0 for an actuated joint", where)
             if self.p_min_kpa < P_ATM_KPA:
-                raise ParameterError("p_min_kpa", self.p_min_kpa, f">= {P_ATM_KPA} kPa (gauge; bladders cannot pull vacuum)", where)
+                raise ParameterError("p_min_kpa", self.p_min_kpa,
+                                     f">= {P_ATM_KPA} kPa (gauge; bladders cannot pull vacuum)", where)
             if self.p_max_kpa > SUPPLY_KPA:
                 raise ParameterError("p_max_kpa", self.p_max_kpa, f"<= supply pressure {SUPPLY_KPA} kPa", where)
             if not self.p_min_kpa < self.p_max_kpa:
@@ -287,7 +290,8 @@ def params_to_dict(params: ArmParams) -> dict[str, Any]:
         "gravity_m_s2": list(params.gravity_m_s2),
         "base_rpy_rad": list(params.base_rpy_rad),
         "joints": [
-            {**asdict(jp), "dh": asdict(dh), "link": {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(lb).items()}}
+            {**asdict(jp), "dh": asdict(dh),
+             "link": {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(lb).items()}}
             for jp, dh, lb in zip(params.joints, params.dh, params.links, strict=True)
         ],
     }
@@ -331,8 +335,10 @@ def _take(table: dict, cls, path, key_prefix: str):
     names = {f.name for f in fields(cls)}
     unknown = set(table) - names
     if unknown:
-        raise ParameterFileError(path, f"{key_prefix}.{sorted(unknown)[0]}", f"unknown key; expected one of {sorted(names)}")
-    required = {f.name for f in fields(cls) if f.default is dataclasses_MISSING and f.default_factory is dataclasses_MISSING}
+        raise ParameterFileError(path, f"{key_prefix}.{sorted(unknown)[0]}",
+                                 f"unknown key; expected one of {sorted(names)}")
+    required = {f.name for f in fields(cls)
+                if f.default is dataclasses_MISSING and f.default_factory is dataclasses_MISSING}
     missing = required - set(table)
     if missing:
         raise ParameterFileError(path, f"{key_prefix}.{sorted(missing)[0]}", "missing")
@@ -348,13 +354,11 @@ def _take(table: dict, cls, path, key_prefix: str):
         raise ParameterFileError(path, key_prefix, str(exc)) from exc
 
 
-from dataclasses import MISSING as dataclasses_MISSING  # noqa: E402
-
-
 def params_from_dict(data: dict[str, Any], path: Any = "<dict>") -> ArmParams:
     """Inverse of params_to_dict, with errors naming the key."""
     if data.get("format_version") != _FORMAT_VERSION:
-        raise ParameterFileError(path, "format_version", f"expected {_FORMAT_VERSION}, got {data.get('format_version')!r}")
+        raise ParameterFileError(path, "format_version",
+                                 f"expected {_FORMAT_VERSION}, got {data.get('format_version')!r}")
     for key in ("name", "joints"):
         if key not in data:
             raise ParameterFileError(path, key, "missing")

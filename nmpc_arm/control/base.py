@@ -53,7 +53,9 @@ class CommandLimits:
         u = np.array(u_kpa, dtype=float, copy=True).reshape(-1)
         if u.shape != self.p_min_kpa.shape:
             raise ShapeError("u_kpa", u.shape, self.p_min_kpa.shape)
-        prev = None if u_prev_kpa is None else np.clip(np.asarray(u_prev_kpa, float).reshape(-1), self.p_min_kpa, self.p_max_kpa)
+        prev = None
+        if u_prev_kpa is not None:
+            prev = np.clip(np.asarray(u_prev_kpa, float).reshape(-1), self.p_min_kpa, self.p_max_kpa)
         bad = ~np.isfinite(u)
         if bad.any():
             u[bad] = (prev if prev is not None else self.p_min_kpa)[bad]
@@ -83,7 +85,9 @@ def check_goal(params: ArmParams, goal_rad: np.ndarray) -> np.ndarray:
 def check_estimate(params: ArmParams, estimate: StateEstimate) -> None:
     """Raise on wrong shapes or non-finite values in an estimate."""
     n, na = params.n_joints, params.n_actuated
-    for name, arr, shape in (("q_rad", estimate.q_rad, (n,)), ("v_rad_s", estimate.v_rad_s, (n,)), ("p_kpa", estimate.p_kpa, (2 * na,))):
+    checks = (("q_rad", estimate.q_rad, (n,)), ("v_rad_s", estimate.v_rad_s, (n,)),
+              ("p_kpa", estimate.p_kpa, (2 * na,)))
+    for name, arr, shape in checks:
         a = np.asarray(arr)
         if a.shape != shape:
             raise ShapeError(f"estimate.{name}", a.shape, shape)
