@@ -1,0 +1,252 @@
+"""The simulated robot: rigid-body arm (Pinocchio ABA), pneumatic torques, inner pressure loop, payload.
+
+State x = [q (n), v (n), p (2·na)] [rad, rad/s, kPa] (layout of nmpc_arm.pneumatics). Each plant step
+of dt_s [s] (default 1/1200 s: four steps per 1/300 s control period):
+  1. the pressure PIDs (pressure_loop.PressureLoop) read the bladder pressures and set the valves;
+  2. the coupled ODE  M(q)·q̈ + C(q, q̇)·q̇ + g(q) = τ(q, q̇, p) + τ_dist,  dp/dt = valve flow,
+     with τ from pneumatics.ArmPneumatics.torque (the one pneumatic model), q̈ from pinocchio.aba,
+     is integrated over dt_s with the valve openings held: classical RK4 for [q, q̇], fed with the
+     pressures at the stage times from an explicit-midpoint step of the (q-independent, slow:
+     |∂ṗ/∂p| ≲ 70 1/s, local error < 1e-6 kPa) pressure ODE.
+
+Integrator check: the stiffest mode of King Louie's wrist (k_d/I ≈ 380 1/s) gives |λ|·dt ≈ 0.32
+at 1/1200 s, well inside RK4's real-axis stability bound of 2.785 and in its accurate range (local
+error ∝ (|λ|·dt)^5/120 ≈ 3e-5 of the state per step); tests/test_plant.py checks step halving and
+energy conservation.
+
+Commanded pressures outside the joints' [p_min, p_max] are a controller fault: they are counted in
+``limit_violations`` and clipped physically to [atmosphere, supply] by the valve; NaN/inf or wrong
+shapes raise. A payload is a point mass at the 'ee' frame, added to the last link's inertia.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import pinocchio as pin
+
+from .errors import NonFiniteError, ParameterError, ShapeError
+from .kinematics import EE_FRAME
+from .params import ArmParams
+from .pneumatics import ArmPneumatics
+from .pressure_loop import PressureLoop, PressureLoopConfig
+
+
+@dataclass(frozen=True)
+class PlantConfig:
+    """dt_s: plant step [s] (≥ 1 kHz); pressure_loop: valve and PID settings;
+    torque_noise_nm: std of a white disturbance torque on every joint, drawn once per step [N·m]."""
+
+    dt_s: float = 1.0 / 1200.0
+    pressure_loop: PressureLoopConfig = field(default_factory=PressureLoopConfig)
+    torque_noise_nm: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.dt_s) and 0.0 < self.dt_s <= 1e-3):
+            raise ParameterError("dt_s", self.dt_s, "0 < dt_s <= 1e-3 s (the plant runs at >= 1 kHz)", "PlantConfig")
+        if not (math.isfinite(self.torque_noise_nm) and self.torque_noise_nm >= 0.0):
+            raise ParameterError("torque_noise_nm", self.torque_noise_nm, "finite and >= 0", "PlantConfig")
+        if not isinstance(self.pressure_loop, PressureLoopConfig):
+            raise ParameterError("pressure_loop", self.pressure_loop, "a PressureLoopConfig", "PlantConfig")
+
+
+class _CachedPneumatics(ArmPneumatics):
+    """ArmPneumatics with its coefficient columns computed once (the model itself is inherited
+    unchanged; this only avoids rebuilding constant arrays on every call)."""
+
+    def __init__(self, params: ArmParams) -> None:
+        super().__init__(params)
+        object.__setattr__(self, "_cache", {})
+
+    def _col(self, attr: str, actuated_only: bool) -> np.ndarray:
+        key = (attr, actuated_only)
+        if key not in self._cache:
+            self._cache[key] = super()._col(attr, actuated_only)
+        return self._cache[key]
+
+    def bladder_matrix(self) -> np.ndarray:
+        if "G" not in self._cache:
+            self._cache["G"] = super().bladder_matrix()
+        return self._cache["G"]
+
+
+def check_vector(name: str, value, size: int) -> np.ndarray:
+    """value as a float copy of shape (size,); ShapeError / NonFiniteError otherwise."""
+    a = np.array(value, dtype=float, copy=True)
+    if a.shape != (size,):
+        raise ShapeError(name, a.shape, (size,))
+    if not np.all(np.isfinite(a)):
+        raise NonFiniteError(name, a)
+    return a
+
+
+class Plant:
+    """The simulated arm with its TRUE parameters.
+
+    params: the true arm; x0 (nx,): initial state (default: at rest, q = 0, p = 0); the initial
+    command equals the initial pressures (which the loop then holds). seed: for the optional
+    disturbance torque (numpy Generator). Read-only views: t_s, x, q, v, p, command_kpa.
+    """
+
+    def __init__(
+        self,
+        params: ArmParams,
+        config: PlantConfig | None = None,
+        *,
+        x0: np.ndarray | None = None,
+        seed: int | np.random.SeedSequence = 0,
+    ) -> None:
+        self.params = params
+        self.config = config if config is not None else PlantConfig()
+        self.pneumatics = _CachedPneumatics(params)
+        n, nx = params.n_joints, self.pneumatics.nx
+        x = np.zeros(nx) if x0 is None else check_vector("x0", x0, nx)
+        self._q, self._v, self._p = x[:n].copy(), x[n : 2 * n].copy(), x[2 * n :].copy()
+        self._model = params.build_model()
+        self._data = self._model.createData()
+        self._ee = self._model.frames[self._model.getFrameId(EE_FRAME)]
+        self._base_inertia = self._model.inertias[self._ee.parentJoint].copy()
+        self._payload_kg = 0.0
+        self.loop = PressureLoop(params, self.config.pressure_loop)
+        self._pd = self.loop.setpoint(self._p.copy())
+        self._command = self._p.copy()
+        self._p_lo, self._p_hi = self.pneumatics.pressure_limits_kpa()
+        self._rng = np.random.default_rng(seed)
+        self._steps = 0
+        self.limit_violations = 0  # command entries outside [p_min, p_max] received so far
+
+    # ------------------------------------------------------------------ read-only state
+    @property
+    def t_s(self) -> float:
+        """Simulated time [s] (step count × dt, no accumulated rounding)."""
+        return self._steps * self.config.dt_s
+
+    @property
+    def steps(self) -> int:
+        return self._steps
+
+    @property
+    def q(self) -> np.ndarray:
+        return self._q.copy()
+
+    @property
+    def v(self) -> np.ndarray:
+        return self._v.copy()
+
+    @property
+    def p(self) -> np.ndarray:
+        return self._p.copy()
+
+    @property
+    def x(self) -> np.ndarray:
+        """[q, v, p] (nx,)."""
+        return np.concatenate([self._q, self._v, self._p])
+
+    @property
+    def command_kpa(self) -> np.ndarray:
+        """The command in force (as sent, before the valve's physical clipping) (2·na,) [kPa]."""
+        return self._command.copy()
+
+    @property
+    def payload_kg(self) -> float:
+        return self._payload_kg
+
+    @property
+    def model(self) -> pin.Model:
+        """A copy of the current Pinocchio model (payload included)."""
+        return self._model.copy()
+
+    # ------------------------------------------------------------------ inputs
+    def set_command(self, u_kpa: np.ndarray) -> None:
+        """Command bladder pressures u (2·na,) [kPa], held until the next call."""
+        u = check_vector("u_kpa", u_kpa, self.pneumatics.nu)
+        self.limit_violations += int(np.count_nonzero((u < self._p_lo - 1e-9) | (u > self._p_hi + 1e-9)))
+        self._command = u
+        self._pd = self.loop.setpoint(u)
+
+    def set_payload(self, mass_kg: float) -> None:
+        """Carry a point mass [kg] at the 'ee' frame (0 releases it)."""
+        m = float(mass_kg)
+        if not (math.isfinite(m) and m >= 0.0):
+            raise ParameterError("mass_kg", mass_kg, "finite and >= 0", "Plant.set_payload")
+        point = pin.Inertia(m, np.zeros(3), np.zeros((3, 3)))
+        self._model.inertias[self._ee.parentJoint] = self._base_inertia + self._ee.placement.act(point)
+        self._data = self._model.createData()
+        self._payload_kg = m
+
+    def attach_payload(self, mass_kg: float) -> None:
+        """Grip a point mass [kg] at the 'ee' frame (replaces any payload held)."""
+        self.set_payload(mass_kg)
+
+    def release_payload(self) -> None:
+        self.set_payload(0.0)
+
+    # ------------------------------------------------------------------ dynamics
+    def _accel(self, q: np.ndarray, v: np.ndarray, p: np.ndarray, tau_dist: np.ndarray | None) -> np.ndarray:
+        tau = self.pneumatics.torque(q, v, p)
+        if tau_dist is not None:
+            tau = tau + tau_dist
+        return pin.aba(self._model, self._data, q, v, tau)
+
+    def acceleration(self) -> np.ndarray:
+        """q̈ (n,) [rad/s²] at the current state (no disturbance)."""
+        return self._accel(self._q, self._v, self._p, None)
+
+    def gravity_torque(self, q: np.ndarray) -> np.ndarray:
+        """g(q) (n,) [N·m] of the current model (payload included)."""
+        return pin.computeGeneralizedGravity(self._model, self._data, np.asarray(q, dtype=float)).copy()
+
+    def step(self, n_steps: int = 1) -> None:
+        """Advance n_steps plant steps (RK4, valve openings held over each)."""
+        h = self.config.dt_s
+        hh, h6 = 0.5 * h, h / 6.0
+        loop, accel = self.loop, self._accel
+        sigma = self.config.torque_noise_nm
+        rate_with, update, cat = loop.rate_with, loop.update, np.concatenate
+        n = self.params.n_joints
+        z, p = np.concatenate((self._q, self._v)), self._p
+        for _ in range(n_steps):
+            g, c0, sg = update(p, self._pd, h)
+            td = self._rng.normal(0.0, sigma, n) if sigma > 0.0 else None
+            # Pressures (independent of q, v; |dṗ/dp|·dt < 0.1): explicit midpoint.
+            pm = p + hh * rate_with(p, g, c0, sg)
+            pn = p + h * rate_with(pm, g, c0, sg)
+            # Mechanics: classical RK4 on z = [q, v] with the pressures at the stage times.
+            k1 = cat((z[n:], accel(z[:n], z[n:], p, td)))
+            z2 = z + hh * k1
+            k2 = cat((z2[n:], accel(z2[:n], z2[n:], pm, td)))
+            z3 = z + hh * k2
+            k3 = cat((z3[n:], accel(z3[:n], z3[n:], pm, td)))
+            z4 = z + h * k3
+            k4 = cat((z4[n:], accel(z4[:n], z4[n:], pn, td)))
+            z = z + h6 * (k1 + 2.0 * (k2 + k3) + k4)
+            p = pn
+            self._steps += 1
+        self._q, self._v, self._p = z[:n].copy(), z[n:].copy(), p
+        if not math.isfinite(float(np.sum(self._v)) + float(np.sum(self._q))):
+            raise NonFiniteError("plant state", self.x)
+
+    def advance(self, duration_s: float) -> None:
+        """Advance by duration_s [s], rounded to whole plant steps."""
+        self.step(int(round(duration_s / self.config.dt_s)))
+
+
+def plant_realtime_factor(params: ArmParams, seconds: float = 2.0, config: PlantConfig | None = None) -> float:
+    """Simulated seconds per wall-clock second of the plant alone, driven by a changing command.
+
+    The command alternates every 1/300 s between two pressure sets inside the limits, as a
+    controller's would; returns seconds / wall time."""
+    plant = Plant(params, config)
+    lo, hi = plant.pneumatics.pressure_limits_kpa()
+    u_a, u_b = lo + 0.3 * (hi - lo), lo + 0.6 * (hi - lo)
+    per_tick = max(1, int(round((1.0 / 300.0) / plant.config.dt_s)))
+    ticks = max(1, int(round(seconds / (per_tick * plant.config.dt_s))))
+    start = time.perf_counter()
+    for k in range(ticks):
+        plant.set_command(u_a if k % 2 == 0 else u_b)
+        plant.step(per_tick)
+    wall = time.perf_counter() - start
+    return ticks * per_tick * plant.config.dt_s / wall
