@@ -12,6 +12,7 @@ COMMAND_MODULES = (
     "nmpc_arm.commands.info",
     "nmpc_arm.commands.urdf",
     "nmpc_arm.commands.view",
+    "nmpc_arm.commands.sysid",
 )
 
 
