@@ -21,7 +21,11 @@ class MpcWeights:
 
     q_weight: float = 100.0
     v_weight: float = 1.0
-    p_weight: float = 1e-3
+    # S = 1e-5 (was 1e-3): over the paper's 67 ms horizon the angle barely responds to a pressure
+    # change, so S·(P − P_T)² dominates and pulls pressures off the holding value; on the grub
+    # (four-state MPC, 30°/60° goals) S = 1e-3 left 3.5°/7.3° steady-state error, 1e-4 0.4°/0.9°,
+    # 1e-5 0.04°/0.09°.
+    p_weight: float = 1e-5
     p_target_kpa: float = 50.0
     du_weight: float = 1e-4
     slack_weight: float = 1e5
