@@ -9,10 +9,10 @@ of dt_s [s] (default 1/1200 s: four steps per 1/300 s control period):
      pressures at the stage times from an explicit-midpoint step of the (q-independent, slow:
      |∂ṗ/∂p| ≲ 70 1/s, local error < 1e-6 kPa) pressure ODE.
 
-Integrator check: the stiffest mode of King Louie's wrist (k_d/I ≈ 380 1/s) gives |λ|·dt ≈ 0.32
-at 1/1200 s, well inside RK4's real-axis stability bound of 2.785 and in its accurate range (local
-error ∝ (|λ|·dt)^5/120 ≈ 3e-5 of the state per step); tests/test_plant.py checks step halving and
-energy conservation.
+Integrator check: the stiffest mode of King Louie's linearised mechanics (the wrist's damping mode,
+k_d/I ≈ 380 1/s decoupled, ≈ 650 1/s with the coupled inertia) gives |λ|·dt ≈ 0.54 at 1/1200 s,
+inside RK4's real-axis stability bound of 2.785 with margin; tests/test_plant.py checks step halving
+(< 1e-7 rad over 0.5 s) and energy conservation (4e-8 J drift over 1 s).
 
 Commanded pressures outside the joints' [p_min, p_max] are a controller fault: they are counted in
 ``limit_violations`` and clipped physically to [atmosphere, supply] by the valve; NaN/inf or wrong
