@@ -1,0 +1,155 @@
+"""System identification: recovered ground truth on simulated experiments, and clear errors on bad data."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from nmpc_arm.cli import main
+from nmpc_arm.errors import NonFiniteError, ShapeError
+from nmpc_arm.params import grub, king_louie_arm, load_params
+from nmpc_arm.pneumatics import ArmPneumatics, joint_torque
+from nmpc_arm.sysid import (
+    NOISE_OFF,
+    ExperimentLog,
+    InsufficientExcitationError,
+    SensorNoise,
+    excitation,
+    excite_and_log,
+    fit_bladder,
+    fit_joints,
+    identify,
+    torque_regressor,
+)
+from nmpc_arm.sysid.mechanics import theta_of
+
+DT = 1.0 / 300.0
+
+
+@pytest.fixture(scope="module")
+def grub_log_ideal():
+    return excite_and_log(grub(), 20.0, noise=NOISE_OFF, plant="ideal")
+
+
+def test_regressor_reproduces_joint_torque():
+    """Y(q, q̇, P0, P1) @ θ equals pneumatics.joint_torque for every preset joint (to 1e-12 N·m)."""
+    rng = np.random.default_rng(1)
+    q, v, p0, p1 = rng.uniform(-1.5, 1.5, 50), rng.uniform(-3, 3, 50), rng.uniform(0, 117, 50), rng.uniform(0, 117, 50)
+    for joint in king_louie_arm().joints + grub().joints:
+        y = torque_regressor(q, v, p0, p1)
+        assert np.allclose(y @ theta_of(joint), joint_torque(joint, q, v, p0, p1), atol=1e-12, rtol=0)
+
+
+def test_pressure_fit_recovers_analytic_first_order():
+    """P(t) of dP/dt = -α·P + β·Pd under held steps, from the exact exponential solution: α, β to 1e-6."""
+    alpha, beta = 12.0, 11.0
+    pd = np.repeat([0.0, 80.0, 20.0, 100.0, 50.0, 5.0], 100)
+    p = np.empty_like(pd)
+    p[0] = 0.0
+    for k in range(len(pd) - 1):
+        p_inf = beta / alpha * pd[k]
+        p[k + 1] = p_inf + (p[k] - p_inf) * math.exp(-alpha * DT)
+    fit = fit_bladder(p, pd, DT)
+    assert fit.alpha_ls_per_s == pytest.approx(alpha, rel=1e-6)
+    assert fit.beta_ls_per_s == pytest.approx(beta, rel=1e-6)
+    assert fit.alpha_per_s == pytest.approx(alpha, rel=1e-6) and fit.vaf_pct > 99.9999
+
+
+def test_excitation_respects_limits_and_slew():
+    params = king_louie_arm()
+    pn = ArmPneumatics(params)
+    lo, hi = pn.pressure_limits_kpa()
+    for kind in ("steps", "prbs", "chirp", "mixed"):
+        pd = excitation(params, 6.0, DT, kind=kind, seed=3)
+        assert pd.shape == (1800, 10)
+        assert np.all(pd >= lo - 1e-9) and np.all(pd <= hi + 1e-9)
+        assert np.all(np.abs(np.diff(pd, axis=0)) <= pn.slew_kpa_per_s() * DT + 1e-9)
+        assert np.all(np.abs(pd[0] - lo) <= pn.slew_kpa_per_s() * DT + 1e-9)  # starts from rest
+
+
+def test_grub_noise_off_recovers_truth_within_1pct(grub_log_ideal):
+    truth = grub()
+    result = identify(truth, grub_log_ideal)
+    rows = result.table(truth)
+    assert len(rows) == 5 + 4
+    for row in rows:
+        assert abs(row["rel_error_pct"]) < 1.0, row
+    assert result.pressures[0].vaf_pct > 99.9
+    assert result.joints[0].mae_refined_rad <= result.joints[0].mae_ls_rad
+
+
+def test_grub_inertia_with_gamma0_fixing_the_scale(grub_log_ideal):
+    """With γ0 known (a blocked-torque bench value) the link inertia is identifiable: factor 1 within 1 %."""
+    fit = fit_joints(grub(), grub_log_ideal, identify_inertia=True, fixed={"grub": ("gamma0_nm_per_kpa",)})[0]
+    assert fit.value("inertia_factor") == pytest.approx(1.0, rel=0.01)
+    for name in ("gamma1_nm_per_kpa", "k_stiff_nm_per_rad", "k_stiff_quad_nm_per_rad3", "kd_nms_per_rad"):
+        assert fit.value(name) == pytest.approx(getattr(grub().joints[0], name), rel=0.01)
+
+
+def test_grub_inertia_with_gravity_alone_is_refused(grub_log_ideal):
+    """The grub's gravity torque m·g·l·sin q ≈ a linear + cubic stiffness: no scale; the regressor says so."""
+    with pytest.raises(InsufficientExcitationError, match="condition number"):
+        fit_joints(grub(), grub_log_ideal, identify_inertia=True, refine=False)
+
+
+def test_constant_pressures_are_not_enough_excitation():
+    params = grub()
+    n = 600
+    pd = np.full((n, 2), 40.0)
+    log = ExperimentLog(np.arange(n) * DT, np.full((n, 1), 0.01) + 1e-4 * np.sin(np.arange(n))[:, None], pd.copy(), pd)
+    with pytest.raises(InsufficientExcitationError, match="commanded pressure range"):
+        identify(params, log)
+    with pytest.raises(InsufficientExcitationError, match="grub"):
+        fit_joints(params, log, refine=False)
+
+
+def test_bad_logs_raise_clear_errors():
+    n = 400
+    t, q, p = np.arange(n) * DT, np.zeros((n, 1)), np.zeros((n, 2))
+    q_nan = q.copy()
+    q_nan[123, 0] = np.nan
+    with pytest.raises(NonFiniteError, match="sample 123"):
+        ExperimentLog(t, q_nan, p, p)
+    with pytest.raises(ShapeError, match="q_rad"):
+        ExperimentLog(t, q[:-1], p, p)
+    with pytest.raises(ShapeError, match="p_kpa"):
+        ExperimentLog(t, q, p[:, :1], p)
+    with pytest.raises(InsufficientExcitationError, match="too few samples"):
+        ExperimentLog(t[:50], q[:50], p[:50], p[:50])
+    with pytest.raises(ShapeError, match="for 'king_louie_arm'"):
+        identify(king_louie_arm(), ExperimentLog(t, q, p, p))
+
+
+@pytest.mark.slow
+def test_grub_default_noise_on_plant_within_2pct():
+    """Real plant (PID + valve pressure loop), default sensor noise: every estimate within 2 %
+    (measured over seeds 0–2: worst 0.8 %; see docs/sysid.md)."""
+    truth = grub()
+    log = excite_and_log(truth, 30.0, noise=SensorNoise(), seed=1)
+    result = identify(truth, log)
+    for row in result.table(truth):
+        assert abs(row["rel_error_pct"]) < 2.0, row
+
+
+@pytest.mark.slow
+def test_arm_noise_off_on_plant_within_1pct():
+    truth = king_louie_arm()
+    log = excite_and_log(truth, 36.0, noise=NOISE_OFF, seed=0)
+    result = identify(truth, log, max_evaluations=800)
+    for row in result.table(truth):
+        if row["truth"] != 0.0:
+            assert abs(row["rel_error_pct"]) < 1.0, row
+
+
+@pytest.mark.slow
+def test_cli_writes_loadable_params_report_and_json(tmp_path):
+    path = tmp_path / "sysid.json"
+    rc = main(["sysid", "--params", "grub", "--seconds", "15", "--noise", "off", "--plant", "ideal",
+               "--out", str(tmp_path), "--json", str(path)])
+    assert rc == 0
+    doc = json.loads(path.read_text())
+    assert doc["params"] == "grub" and doc["max_rel_error_pct"] < 1.0
+    loaded = load_params(doc["params_file"])
+    assert loaded.joints[0].gamma0_nm_per_kpa == pytest.approx(0.1, rel=0.01)
+    assert (tmp_path / "sysid_fit.png").stat().st_size > 0 and "| grub |" in (tmp_path / "sysid_report.md").read_text()
