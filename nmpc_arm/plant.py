@@ -53,26 +53,6 @@ class PlantConfig:
             raise ParameterError("pressure_loop", self.pressure_loop, "a PressureLoopConfig", "PlantConfig")
 
 
-class _CachedPneumatics(ArmPneumatics):
-    """ArmPneumatics with its coefficient columns computed once (the model itself is inherited
-    unchanged; this only avoids rebuilding constant arrays on every call)."""
-
-    def __init__(self, params: ArmParams) -> None:
-        super().__init__(params)
-        object.__setattr__(self, "_cache", {})
-
-    def _col(self, attr: str, actuated_only: bool) -> np.ndarray:
-        key = (attr, actuated_only)
-        if key not in self._cache:
-            self._cache[key] = super()._col(attr, actuated_only)
-        return self._cache[key]
-
-    def bladder_matrix(self) -> np.ndarray:
-        if "G" not in self._cache:
-            self._cache["G"] = super().bladder_matrix()
-        return self._cache["G"]
-
-
 def check_vector(name: str, value, size: int) -> np.ndarray:
     """value as a float copy of shape (size,); ShapeError / NonFiniteError otherwise."""
     a = np.array(value, dtype=float, copy=True)
@@ -101,7 +81,7 @@ class Plant:
     ) -> None:
         self.params = params
         self.config = config if config is not None else PlantConfig()
-        self.pneumatics = _CachedPneumatics(params)
+        self.pneumatics = ArmPneumatics(params)
         n, nx = params.n_joints, self.pneumatics.nx
         x = np.zeros(nx) if x0 is None else check_vector("x0", x0, nx)
         self._q, self._v, self._p = x[:n].copy(), x[n : 2 * n].copy(), x[2 * n :].copy()
@@ -205,27 +185,28 @@ class Plant:
         hh, h6 = 0.5 * h, h / 6.0
         loop, accel = self.loop, self._accel
         sigma = self.config.torque_noise_nm
-        rate_with, update, cat = loop.rate_with, loop.update, np.concatenate
+        rate_with, update = loop.rate_with, loop.update
         n = self.params.n_joints
-        z, p = np.concatenate((self._q, self._v)), self._p
+        q, v, p = self._q, self._v, self._p
         for _ in range(n_steps):
             g, c0, sg = update(p, self._pd, h)
             td = self._rng.normal(0.0, sigma, n) if sigma > 0.0 else None
             # Pressures (independent of q, v; |dṗ/dp|·dt < 0.1): explicit midpoint.
             pm = p + hh * rate_with(p, g, c0, sg)
             pn = p + h * rate_with(pm, g, c0, sg)
-            # Mechanics: classical RK4 on z = [q, v] with the pressures at the stage times.
-            k1 = cat((z[n:], accel(z[:n], z[n:], p, td)))
-            z2 = z + hh * k1
-            k2 = cat((z2[n:], accel(z2[:n], z2[n:], pm, td)))
-            z3 = z + hh * k2
-            k3 = cat((z3[n:], accel(z3[:n], z3[n:], pm, td)))
-            z4 = z + h * k3
-            k4 = cat((z4[n:], accel(z4[:n], z4[n:], pn, td)))
-            z = z + h6 * (k1 + 2.0 * (k2 + k3) + k4)
+            # Mechanics: classical RK4 on (q, v) with the pressures at the stage times.
+            a1 = accel(q, v, p, td)
+            q2, v2 = q + hh * v, v + hh * a1
+            a2 = accel(q2, v2, pm, td)
+            q3, v3 = q + hh * v2, v + hh * a2
+            a3 = accel(q3, v3, pm, td)
+            q4, v4 = q + h * v3, v + h * a3
+            a4 = accel(q4, v4, pn, td)
+            q = q + h6 * (v + 2.0 * (v2 + v3) + v4)
+            v = v + h6 * (a1 + 2.0 * (a2 + a3) + a4)
             p = pn
             self._steps += 1
-        self._q, self._v, self._p = z[:n].copy(), z[n:].copy(), p
+        self._q, self._v, self._p = q.copy(), v.copy(), p
         if not math.isfinite(float(np.sum(self._v)) + float(np.sum(self._q))):
             raise NonFiniteError("plant state", self.x)
 

@@ -12,6 +12,7 @@ Only arithmetic is used, so q, v, p, pd may be numpy arrays or casadi SX/MX colu
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any
 
 import casadi as ca
@@ -81,14 +82,19 @@ class ArmPneumatics:
             g[i, 2 * k], g[i, 2 * k + 1] = j.gamma0_nm_per_kpa, -j.gamma1_nm_per_kpa
         return g
 
+    @cached_property
+    def _coeffs(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(k0, k2, kd, G) as constant arrays, computed once (hot path of the plant)."""
+        return (self._col("k_stiff_nm_per_rad", False), self._col("k_stiff_quad_nm_per_rad3", False),
+                self._col("kd_nms_per_rad", False), self.bladder_matrix())
+
     def torque(self, q: Any, v: Any, p: Any) -> Any:
         """Joint torques [N·m] (n,) from angles q (n,), velocities v (n,), pressures p (2·na,)."""
-        k0 = _vec(q, self._col("k_stiff_nm_per_rad", False))
-        k2 = _vec(q, self._col("k_stiff_quad_nm_per_rad3", False))
-        kd = _vec(q, self._col("kd_nms_per_rad", False))
-        G = self.bladder_matrix()
-        bladder = ca.mtimes(ca.DM(G), p) if isinstance(p, _CASADI_TYPES) else G @ np.asarray(p, dtype=float)
-        return bladder - (k0 + k2 * q * q) * q - kd * v
+        k0, k2, kd, G = self._coeffs
+        if isinstance(p, _CASADI_TYPES) or isinstance(q, _CASADI_TYPES) or isinstance(v, _CASADI_TYPES):
+            k0, k2, kd = _vec(ca.SX(1), k0), _vec(ca.SX(1), k2), _vec(ca.SX(1), kd)
+            return ca.mtimes(ca.DM(G), p) - (k0 + k2 * q * q) * q - kd * v
+        return G @ p - (k0 + k2 * q * q) * q - kd * v
 
     def pressure_rate(self, p: Any, pd: Any) -> Any:
         """dP/dt [kPa/s] (2·na,) of the first-order model."""
