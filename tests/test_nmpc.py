@@ -14,6 +14,7 @@ from nmpc_arm.control.nmpc import CoupledNmpc
 from nmpc_arm.dynamics import ArmDynamics
 from nmpc_arm.errors import GoalOutOfLimitsError, ParameterError
 from nmpc_arm.params import grub, king_louie_arm
+from nmpc_arm.plant import Plant
 from nmpc_arm.signals import StateEstimate
 
 SLEW_TOL_KPA = 1e-9  # CommandLimits.enforce clips exactly; only float rounding remains
@@ -23,15 +24,28 @@ def _estimate(x: np.ndarray, n: int, t_s: float = 0.0) -> StateEstimate:
     return StateEstimate(t_s, x[:n].copy(), x[n:2 * n].copy(), x[2 * n:].copy())
 
 
-def _closed_loop(ctl: CoupledNmpc, goal: np.ndarray, seconds: float, plant: ArmDynamics | None = None,
+def _closed_loop(ctl: CoupledNmpc, goal: np.ndarray, seconds: float, plant: ArmDynamics | Plant | None = None,
                  x0: np.ndarray | None = None):
-    """Run ctl against an RK4 simulation (1.2 kHz) of `plant` (default: the controller's own model);
-    checks the command limits at every step. Returns (times, states, steps)."""
+    """Run ctl against `plant`: an ArmDynamics (RK4 at 1.2 kHz of that model; default: the controller's
+    own model) or the full simulated robot (nmpc_arm.plant.Plant, valves and pressure PIDs). Checks the
+    command limits at every step. Returns (times, states, steps)."""
     plant = plant or ctl.dynamics
-    n = plant.n
-    sim = plant.rk4_step(ctl.dt_s, 4)
+    n = ctl.params.n_joints
     lim = CommandLimits.of(ctl.params, ctl.dt_s)
-    x = np.zeros(plant.nx) if x0 is None else x0.copy()
+    if isinstance(plant, Plant):
+        per_tick = int(round(ctl.dt_s / plant.config.dt_s))
+
+        def advance(x, u):
+            plant.set_command(u)
+            plant.step(per_tick)
+            return plant.x
+        x = plant.x
+    else:
+        sim = plant.rk4_step(ctl.dt_s, 4)
+
+        def advance(x, u):
+            return np.asarray(sim(x, u)).ravel()
+        x = np.zeros(plant.nx) if x0 is None else x0.copy()
     u_prev = np.clip(x[2 * n:], lim.p_min_kpa, lim.p_max_kpa)
     ts, xs, steps = [], [], []
     for k in range(int(round(seconds / ctl.dt_s))):
@@ -40,7 +54,7 @@ def _closed_loop(ctl: CoupledNmpc, goal: np.ndarray, seconds: float, plant: ArmD
         assert np.all(r.u_kpa >= lim.p_min_kpa) and np.all(r.u_kpa <= lim.p_max_kpa)
         assert np.all(np.abs(r.u_kpa - u_prev) <= lim.slew_per_step_kpa + SLEW_TOL_KPA)
         u_prev = r.u_kpa
-        x = np.asarray(sim(x, r.u_kpa)).ravel()
+        x = advance(x, r.u_kpa)
         ts.append((k + 1) * ctl.dt_s)
         xs.append(x)
         steps.append(r)
@@ -84,17 +98,27 @@ def test_grub_with_coarse_prediction_step_and_known_payload():
 
 
 @pytest.mark.slow
-def test_arm_reaches_a_gravity_loaded_goal():
+def test_arm_reaches_a_gravity_loaded_goal_on_the_simulated_robot():
+    """The full plant (valve PIDs instead of the first-order pressure model the NMPC predicts with)."""
     params = king_louie_arm()
     ctl = CoupledNmpc(params)
     goal = np.array([0.5, 0.3, 0.2, 0.6, 0.3])  # flexed shoulder and elbow: gravity loads every joint
-    dyn = ctl.dynamics
-    assert np.linalg.norm(dyn.gravity_torque(np.r_[0.0, goal])) > 1.0  # N·m: the goal is gravity loaded
-    t, xs, steps = _closed_loop(ctl, goal, 4.0)
+    assert np.linalg.norm(ctl.dynamics.gravity_torque(np.r_[0.0, goal])) > 1.0  # N·m: gravity loaded
+    plant = Plant(params)
+    t, xs, steps = _closed_loop(ctl, goal, 4.0, plant=plant)
     q_act = xs[:, list(params.actuated_indices)]
-    assert np.max(np.abs(q_act[-1] - goal)) < 0.01  # rad
-    assert np.max(np.abs(q_act[t >= 3.5] - goal)) < 0.02  # rad, held
+    assert np.max(np.abs(q_act[t >= 3.5] - goal)) < 0.005  # rad, reached and held
+    assert plant.limit_violations == 0
     assert sum(s.fallback_used for s in steps) == 0
+
+
+@pytest.mark.slow
+def test_grub_on_the_simulated_robot():
+    plant = Plant(grub())
+    goal = np.array([math.radians(30.0)])
+    t, xs, _ = _closed_loop(CoupledNmpc(grub()), goal, 3.0, plant=plant)
+    assert np.max(np.abs(xs[t >= 2.0, 0] - goal[0])) < math.radians(0.5)
+    assert plant.limit_violations == 0
 
 
 def test_prediction_matches_a_fine_forward_simulation():
