@@ -66,6 +66,8 @@ def test_is_a_controller_and_validates_options():
     assert isinstance(ctl, Controller)
     with pytest.raises(ParameterError, match="not_an_option"):
         CoupledNmpc(grub(), solver_options={"not_an_option": 1})
+    with pytest.raises(ParameterError, match="bogus_ipopt_option"):
+        CoupledNmpc(grub(), solver_options={"ipopt": {"bogus_ipopt_option": 1}})
     with pytest.raises(ParameterError, match="solver"):
         CoupledNmpc(grub(), solver="fatrop")
     with pytest.raises(ParameterError, match="horizon"):

@@ -187,14 +187,22 @@ class Transcription:
         self.p_min_kpa, self.p_max_kpa = lo_p, hi_p
         self.slew_kpa_per_s = pn.slew_kpa_per_s()
         self.q_min_rad, self.q_max_rad = params.q_limits_rad
+        self._bounds_template: tuple[np.ndarray, ...] | None = None
 
     # ------------------------------------------------------------------ bounds and guesses
     def bounds(self, x0: np.ndarray, u_prev: np.ndarray) -> tuple[np.ndarray, ...]:
         """(lbw, ubw, lbg, ubg) for initial state x0 (nx,) and command in force u_prev (nu,)."""
-        wb, gb, N = self.w_blocks, self.g_blocks, self.N
-        lbw, ubw = np.full(wb.size, -np.inf), np.full(wb.size, np.inf)
+        if self._bounds_template is None:
+            self._bounds_template = self._static_bounds()
+        lbw, ubw, lbg, ubg = (b.copy() for b in self._bounds_template)
+        wb = self.w_blocks
         lbw[wb[("x", 0)]] = ubw[wb[("x", 0)]] = x0
         lbw[wb[("up", 0)]] = ubw[wb[("up", 0)]] = u_prev
+        return lbw, ubw, lbg, ubg
+
+    def _static_bounds(self) -> tuple[np.ndarray, ...]:
+        wb, gb, N = self.w_blocks, self.g_blocks, self.N
+        lbw, ubw = np.full(wb.size, -np.inf), np.full(wb.size, np.inf)
         lbg, ubg = np.zeros(gb.size), np.zeros(gb.size)
         for k in range(N + 1):
             if k >= 1:
@@ -353,10 +361,12 @@ class CoupledNmpc:
             return ca.nlpsol(f"coupled_nmpc_{label}", self.solver_name, nlp, opts)
         except RuntimeError as exc:
             msg = str(exc)
-            if "Unknown option" in msg:
-                bad = msg.split("Unknown option:")[1].split()[0]
-                raise ParameterError(f"solver_options['{bad}']", options.get(bad, ipopt.get(bad)),
-                                     "a casadi.nlpsol / Ipopt option name", "CoupledNmpc") from None
+            for marker, where in (("Unknown option:", ""), ("No such IPOPT option:", "['ipopt']")):
+                if marker in msg:
+                    bad = msg.split(marker)[1].split()[0]
+                    value = options.get(bad) if not where else ipopt.get(bad)
+                    raise ParameterError(f"solver_options{where}['{bad}']", value,
+                                         "a casadi.nlpsol option name (Ipopt's under 'ipopt')", "CoupledNmpc") from None
             raise
 
     # ------------------------------------------------------------------ Controller protocol
