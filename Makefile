@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint bench clean
+.PHONY: demo test lint bench identify clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -23,6 +23,12 @@ lint: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/nmpc-arm bench --json results/bench.json
+
+# Regenerate the identified parameter files the experiments' controllers use (about 2 minutes).
+identify: $(STAMP)
+	$(BIN)/nmpc-arm sysid --params grub --out results/sysid_grub --json results/sysid_grub/sysid.json
+	$(BIN)/nmpc-arm sysid --params king_louie_arm --out results/sysid_arm --json results/sysid_arm/sysid.json
+	cp results/sysid_grub/grub_identified.toml results/sysid_arm/king_louie_arm_identified.toml nmpc_arm/data/
 
 clean:
 	rm -rf $(VENV) results build *.egg-info
