@@ -12,6 +12,8 @@ COMMAND_MODULES = (
     "nmpc_arm.commands.info",
     "nmpc_arm.commands.urdf",
     "nmpc_arm.commands.view",
+    *(f"nmpc_arm.commands.{m}" for m in ("compare", "step_series", "multi_step", "repeatability", "pick_place",
+                                         "bench")),
     "nmpc_arm.commands.sysid",
 )
 

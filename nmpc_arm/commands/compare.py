@@ -1,0 +1,42 @@
+"""`nmpc-arm compare`: decoupled four-state MPC vs coupled NMPC, one table side by side (make demo)."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import time
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    from ..cli import add_common
+    from ..experiments.setup import add_experiment_args
+
+    p = sub.add_parser("compare", help="decoupled vs coupled MPC on every experiment, one table")
+    add_common(p)
+    add_experiment_args(p)
+    p.add_argument("--decoupled", default="four-state", help="decoupled controller [%(default)s]")
+    p.add_argument("--coupled", default="nmpc-rti", help="coupled controller [%(default)s]")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..errors import ParameterError
+    from ..experiments.compare import CompareConfig, run_compare
+    from ..experiments.setup import CONTROLLER_NAMES, progress, resolve_run
+    from ..results import write_results
+
+    for key in ("decoupled", "coupled"):
+        if getattr(args, key) not in CONTROLLER_NAMES:
+            raise ParameterError(key, getattr(args, key), f"one of {CONTROLLER_NAMES}", "nmpc-arm compare")
+    start = time.perf_counter()
+    true_params, model, desc = resolve_run(args)
+    config = (CompareConfig.full(args.decoupled, args.coupled) if args.full
+              else CompareConfig(decoupled=args.decoupled, coupled=args.coupled))
+    config = dataclasses.replace(config, oracle=args.oracle)
+    payload, table = run_compare(config, true_params, model, args.seed, args.out)
+    payload["model"] = desc
+    payload["wall_time_s"] = time.perf_counter() - start
+    print(table)
+    progress(f"compare: {payload['wall_time_s']:.0f} s wall time")
+    write_results(args.json, payload, args.params, args.seed)
+    return 0

@@ -1,0 +1,83 @@
+"""Markdown tables of experiment results (the payloads the run_* functions return)."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+
+def fmt(value, digits: int = 3) -> str:
+    """A number for a table: '–' for None/NaN, fixed digits otherwise."""
+    if value is None:
+        return "–"
+    if isinstance(value, (int,)) and not isinstance(value, bool):
+        return str(value)
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        return str(value)
+    return "–" if not math.isfinite(v) else f"{v:.{digits}f}"
+
+
+def markdown_table(headers: Sequence[str], rows: Sequence[Sequence]) -> str:
+    """A GitHub-flavoured markdown table; cells are formatted with fmt."""
+    lines = ["| " + " | ".join(headers) + " |", "|" + "|".join("---" for _ in headers) + "|"]
+    for row in rows:
+        lines.append("| " + " | ".join(c if isinstance(c, str) else fmt(c) for c in row) + " |")
+    return "\n".join(lines)
+
+
+def step_series_table(payload: dict) -> str:
+    """Mean rise / settling / overshoot per controller, with the paper's Table 1 rows."""
+    rows = []
+    for name, res in payload["by_controller"].items():
+        m = res["mean"]
+        rows.append([name, m["rise_time_s"], m["settling_time_s"], fmt(m["overshoot_pct"], 2),
+                     f"{m['settled']}/{len(res['steps'])}", fmt(m["abs_steady_state_error_deg"], 2),
+                     fmt(res["solve_time"]["mean_ms"], 2)])
+    for name, fig in payload.get("paper_table1", {}).items():
+        rows.append([f"paper (hardware) {name}", fig["rise_time_s"], fig["settling_time_s"],
+                     fmt(fig["overshoot_pct"], 2), "–", "–", "–"])
+    return markdown_table(["controller", "rise [s]", "settling [s]", "overshoot [%]", "settled",
+                           "mean abs. final error [deg]", "solve mean [ms]"], rows)
+
+
+def multi_step_table(payload: dict) -> str:
+    """Per-joint rise / settling / overshoot / final error, one row per (controller, joint)."""
+    rows = []
+    for name, res in payload["by_controller"].items():
+        for j in res["joints"]:
+            rows.append([name, j["joint"], fmt(j["to_deg"], 1), j["rise_time_s"], j["settling_time_s"],
+                         fmt(j["overshoot_pct"], 2), fmt(j["steady_state_error_deg"], 2)])
+        rows.append([name, "end effector", "–", "–", "–", "–", f"{fmt(res['ee_error_cm'], 2)} cm"])
+    return markdown_table(["controller", "joint", "goal [deg]", "rise [s]", "settling [s]", "overshoot [%]",
+                           "final error [deg]"], rows)
+
+
+def repeatability_table(results: Sequence[dict]) -> str:
+    """RP and accuracy per (controller, pose), with the paper's RP."""
+    rows = []
+    for res in results:
+        for p in res["poses"]:
+            rows.append([res["controller"], p["pose"], p["trials"], fmt(p["rp_cm"], 3), fmt(p["accuracy_cm"], 2),
+                         fmt(res.get("paper_rp_cm", {}).get(p["pose"]), 2)])
+    return markdown_table(["controller", "pose", "trials", "RP [cm]", "accuracy [cm]", "paper RP [cm]"], rows)
+
+
+def pick_place_table(results: Sequence[dict]) -> str:
+    """Picked / placed / placement error per (controller, payload), nominal and sweep."""
+    rows = []
+    for res in results:
+        for r in [res, *res.get("sweep", [])]:
+            err = r["placement_error_cm"]
+            rows.append([r["controller"], fmt(r["payload_kg"], 2), r["trials"], r["picked"], r["placed"],
+                         fmt(float(sum(err) / len(err)) if err else float("nan"), 2),
+                         fmt(max(err) if err else float("nan"), 2)])
+    return markdown_table(["controller", "payload [kg]", "trials", "picked", "placed",
+                           "mean placement error [cm]", "max [cm]"], rows)
+
+
+def solve_time_table(stats: dict[str, dict]) -> str:
+    """mean / median / p99 / max [ms] and steps per controller."""
+    rows = [[name, s["mean_ms"], s["median_ms"], s["p99_ms"], s["max_ms"], s["steps"]] for name, s in stats.items()]
+    return markdown_table(["controller", "mean [ms]", "median [ms]", "p99 [ms]", "max [ms]", "steps"], rows)
