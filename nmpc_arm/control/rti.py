@@ -1,24 +1,34 @@
 """Real-time iteration (RTI) NMPC of the whole arm: one Gauss–Newton SQP iteration per control step.
 
-The optimal control problem is the coupled NMPC's: state x = [q, v, p] (nmpc_arm.pneumatics layout),
-input u = Pd, the ArmDynamics model integrated with RK4 over each step, the MpcWeights least-squares
-cost (Q·(q_goal − q)² on the actuated joints, R·q̇² on all joints, S·(P − P_T)², du_weight·ΔPd²),
-Pd within [p_min, p_max], |ΔPd| ≤ slew·dt per step, joint limits softened by slacks.
+The optimal control problem is the coupled NMPC's (nmpc_arm.control.nmpc.Transcription): state
+x = [q, v, p] (nmpc_arm.pneumatics layout), input u = Pd, the inverse-dynamics residual
+rnea(q, v, a) − τ_pneu(q, v, p) = 0 at every node, the trapezoidal rule for q, v and the exact
+zero-order hold for p between nodes, the MpcWeights least-squares cost summed over k = 1..N, Pd within
+[p_min, p_max], |ΔPd| ≤ slew·dt per step, joint limits softened by slacks.
 
 How one step is split (docs/realtime.md has the figures and the reasons):
-  preparation (right after a command is sent, before the next estimate): shift the previous plan,
-    evaluate the compiled per-stage RK4 step and its Jacobians at every stage in one call (multiple
-    shooting), and condense the linearised problem onto the input-rate variables. The condensed QP
-    is affine in the initial state x0 and in the goal, so everything but two mat-vecs is done here.
+  preparation (right after a command is sent, before the next estimate), two compiled C calls and no
+    numpy linear algebra: 'model' linearises the residual at every node, eliminates the accelerations
+    (a_k = α_k + K_k x_k) and solves the trapezoidal rule for the stage maps x_{k+1} = Y_k [x_k; u_k; 1];
+    'condense' runs the condensing recursion and builds the QP's Hessian, gradient, constraint matrix
+    and bounds. The condensed QP is affine in the initial state x0 and in the goal.
   feedback (when the estimate arrives): gradient and joint-limit bounds from x0 and the goal
-    (mat-vecs), one hot-started dense active-set QP (qpOASES), first command through
-    CommandLimits.enforce. This is the measurement→command latency.
+    (three small mat-vecs), one hot-started dense active-set QP (qpOASES), the first command through
+    CommandLimits.enforce. This is the measurement→command latency. A third compiled call ('rollout')
+    then forms the predicted trajectory the next preparation linearises around.
 
 Inputs are parametrised by their per-step rates r_k = Pd[k] − Pd[k−1], held over blocks of steps
 (move blocking; blocks=None gives one block per step, i.e. no blocking): the slew limit is a simple
 bound on the rates, the pressure limits hold at every step because Pd is piecewise linear and is
 checked at each block end, and the previous command enters as a constant, so no state augmentation is
-needed. One slack per joint and side softens the joint limits over the whole horizon (exact L∞ penalty).
+needed. One slack per joint and side softens the joint limits over the whole horizon (exact L∞
+penalty), where CoupledNmpc has one per node: both give the same plan while the plan keeps to the
+limits (the slacks are zero); a plan pushed past a limit is penalised by its largest excess here and
+by the sum of excesses there.
+
+The pressure dynamics are linear and time-invariant, so their part of the prediction (and of the
+Hessian and gradient) is computed once at construction; per step only the q, v rows are condensed.
+The compiled code has no BLAS calls, so no BLAS thread pool runs during a step.
 """
 
 from __future__ import annotations
@@ -44,17 +54,23 @@ QP_SOLVERS = ("qpoases",)
 @dataclass(frozen=True)
 class RtiOptions:
     """horizon_steps N; blocks: steps per input-rate block (sum = N; None = no blocking);
-    compile/opt_level/cache_dir: C code generation of the
-    stage Jacobians (see nmpc_arm.codegen); slack_max_rad [rad]: bound on the joint-limit slacks;
-    qp_solver: 'qpoases' (dense, hot-started active set)."""
+    step_s [s]: prediction step, None or equal to the control period (the plan is shifted by one step
+    per control period); compile/opt_level/cache_dir: C code generation (nmpc_arm.codegen) of the model
+    and rollout functions at opt_level, of the condensing function at condense_opt_level (plain loops
+    over small matrix products: -O3 runs them ≈ 6× faster than -O1 and compiles in seconds);
+    slack_max_rad [rad]: bound on the joint-limit slacks; qp_solver: 'qpoases' (dense, hot-started
+    active set); qp_max_iterations: working-set recalculations per QP (qpOASES nWSR)."""
 
     horizon_steps: int = 20
     blocks: tuple[int, ...] | None = (1, 1, 2, 4, 4, 8)
+    step_s: float | None = None
     compile: bool = True
     opt_level: str = "-O1"
+    condense_opt_level: str = "-O3"
     cache_dir: str | None = None
     slack_max_rad: float = 1.0
     qp_solver: str = "qpoases"
+    qp_max_iterations: int = 1000
 
     def __post_init__(self) -> None:
         if not (isinstance(self.horizon_steps, int) and self.horizon_steps >= 1):
@@ -67,12 +83,17 @@ class RtiOptions:
                 raise ParameterError("blocks", self.blocks, f"summing to horizon_steps = {self.horizon_steps}",
                                      "RtiOptions")
             object.__setattr__(self, "blocks", blocks)
-        if self.opt_level not in OPT_LEVELS:
-            raise ParameterError("opt_level", self.opt_level, f"one of {OPT_LEVELS}", "RtiOptions")
+        if self.step_s is not None and not (np.isfinite(self.step_s) and self.step_s > 0):
+            raise ParameterError("step_s", self.step_s, "> 0 s", "RtiOptions")
+        for name in ("opt_level", "condense_opt_level"):
+            if getattr(self, name) not in OPT_LEVELS:
+                raise ParameterError(name, getattr(self, name), f"one of {OPT_LEVELS}", "RtiOptions")
         if not (np.isfinite(self.slack_max_rad) and self.slack_max_rad > 0):
             raise ParameterError("slack_max_rad", self.slack_max_rad, "> 0 rad", "RtiOptions")
         if self.qp_solver not in QP_SOLVERS:
             raise ParameterError("qp_solver", self.qp_solver, f"one of {QP_SOLVERS}", "RtiOptions")
+        if not (isinstance(self.qp_max_iterations, int) and self.qp_max_iterations >= 1):
+            raise ParameterError("qp_max_iterations", self.qp_max_iterations, "an integer >= 1", "RtiOptions")
 
     @property
     def block_sizes(self) -> tuple[int, ...]:
@@ -80,33 +101,38 @@ class RtiOptions:
 
 
 @dataclass
-class _Prepared:
-    """The condensed QP of one step, affine in x0 (nx,) and the goal (na,)."""
-
-    H: np.ndarray          # (nz, nz)
-    g0: np.ndarray         # (nz,)   g = g0 + Gx x0 − Gg goal
-    Gx: np.ndarray         # (nz, nx)
-    Gg: np.ndarray         # (nz, na)
-    A: np.ndarray          # (nz, m) transposed constraint matrix; rows: joint limits (N·n), then
-    #                        pressure limits at block ends (nb·nu)
-    lbA0: np.ndarray       # (m,)    bounds = lbA0 − Tq·x0 on the joint rows (constant elsewhere)
-    ubA0: np.ndarray
-    c: np.ndarray          # (N+1, nx) x_k = c_k + S_k z + T_k x0
-    S: np.ndarray          # (N+1, nx, nz)
-    T: np.ndarray          # (N+1, nx, nx)
-    u_prev: np.ndarray     # (nu,) the command in force when the QP was built
-    model_s: float = 0.0
-    condense_s: float = 0.0
-    Tq: np.ndarray | None = None   # (N·n, nx) joint-angle rows of T
-
-
-@dataclass
 class BuildInfo:
-    """How the stage functions were obtained: compile result, and construction time [s]."""
+    """How the compiled functions were obtained (stage = the model function; extra: 'condense',
+    'rollout' CompileResults) and the construction time [s]."""
 
     stage: CompileResult
     build_time_s: float
     extra: dict = field(default_factory=dict)
+
+
+class _Buffers:
+    """Preallocated numpy arrays bound to a casadi Function's buffer: args/res by name, Fortran order
+    (casadi's column-major layout), so an output can be another function's input without a copy."""
+
+    def __init__(self, fun: ca.Function, arrays: dict[str, np.ndarray]) -> None:
+        self.buf, self.eval = fun.buffer()
+        self.arrays = arrays
+        for i in range(fun.n_in()):
+            self.buf.set_arg(i, _flat(arrays[fun.name_in(i)]))
+        for i in range(fun.n_out()):
+            self.buf.set_res(i, _flat(arrays[fun.name_out(i)]))
+
+
+def _flat(arr: np.ndarray) -> memoryview:
+    """A flat view of a Fortran-ordered array's memory (what casadi's buffers read and write)."""
+    flat = arr.reshape(-1, order="F")
+    if not np.shares_memory(flat, arr):  # internal invariant: the buffers must alias the arrays
+        raise AssertionError("buffer array is not Fortran-contiguous")
+    return memoryview(flat)
+
+
+def _f(*shape) -> np.ndarray:
+    return np.zeros(shape, order="F")
 
 
 class RealtimeNmpc:
@@ -114,7 +140,7 @@ class RealtimeNmpc:
 
     params: the arm; dt_s [s] controller period; weights: MpcWeights; payload_kg [kg]: payload at the
     end effector in the model; options: RtiOptions. Construction builds (or loads from the cache) the
-    compiled stage function; nothing is compiled at import time.
+    compiled functions; nothing is compiled at import time.
     """
 
     name = "nmpc-rti"
@@ -129,6 +155,10 @@ class RealtimeNmpc:
         self.params, self.dt_s = params, float(dt_s)
         self.weights = weights if weights is not None else MpcWeights()
         self.options = opt = options if options is not None else RtiOptions()
+        if opt.step_s is not None and abs(opt.step_s - self.dt_s) > 1e-9 * self.dt_s:
+            raise ParameterError("options.step_s", opt.step_s,
+                                 f"equal to dt_s = {self.dt_s} s (RTI shifts the plan by one prediction step "
+                                 "per control period)", "RealtimeNmpc")
         self.payload_kg = float(payload_kg)
         self.dynamics = ArmDynamics(params, self.payload_kg)
         pn = ArmPneumatics(params)
@@ -137,33 +167,16 @@ class RealtimeNmpc:
         self.limits = CommandLimits.of(params, self.dt_s)
         self._act = np.array(params.actuated_indices, dtype=int)
         self._qmin, self._qmax = params.q_limits_rad
-
-        # The optimal control problem is the coupled NMPC's transcription (same model, cost, limits).
+        # The optimal control problem is the coupled NMPC's transcription (same model, cost, limits),
+        # with prediction step = control period.
         self.tr = Transcription(self.dynamics, self.N, self.dt_s, self.dt_s, self.weights)
-        self._p_decay, self._p_gain = self.tr.p_decay, self.tr.p_gain
-        # Per node: the inverse-dynamics residual and its dense Jacobian wrt [x; a], mapped over the
-        # N+1 nodes in one compiled call.
-        x, a = ca.SX.sym("x", self.nx), ca.SX.sym("a", self.n)
-        res = self.tr.residual(x, a)
-        node = ca.Function("rti_node", [x, a], [res, ca.densify(ca.jacobian(res, ca.vertcat(x, a)))])
-        res_c = compile_function(node.map(self.N + 1, "serial"), cache=opt.cache_dir, opt_level=opt.opt_level,
-                                 enabled=opt.compile)
-        self._stage = res_c.function
-        self._stage_buf, self._stage_eval = self._stage.buffer()
-        self._xs_in = np.zeros((self.N + 1, self.nx))   # row-major (N+1, nx) == column-major (nx, N+1)
-        self._as_in = np.zeros((self.N + 1, self.n))
-        self._res_out = np.zeros((self.N + 1, self.n))
-        self._jac_out = np.zeros((self.N + 1, self.nx + self.n, self.n))
-        for i, arr in enumerate((self._xs_in, self._as_in)):
-            self._stage_buf.set_arg(i, memoryview(arr))
-        for i, arr in enumerate((self._res_out, self._jac_out)):
-            self._stage_buf.set_res(i, memoryview(arr))
+        if self.tr.h != self.dt_s:  # internal invariant: p_decay/p_gain below assume h = dt_s
+            raise AssertionError("prediction step differs from the control period")
 
-        # Block structure: E[k] (nb,) = steps of each block within 0..k; u_k = u_prev + kron(E[k], I) z.
         sizes = opt.block_sizes
         self.nb = len(sizes)
         owner = np.repeat(np.arange(self.nb), sizes)
-        self._E = np.zeros((self.N, self.nb))
+        self._E = np.zeros((self.N, self.nb))   # u_k = u_prev + Σ_b E[k, b] r_b
         for k in range(self.N):
             for j in range(k + 1):
                 self._E[k, owner[j]] += 1.0
@@ -171,66 +184,171 @@ class RealtimeNmpc:
         self._block_len = np.asarray(sizes, dtype=float)
         self.nzr = self.nb * self.nu
         self.nz = self.nzr + 2 * self.n  # rates, then slacks s+ (n) and s- (n)
-
-        # Stage cost weights (diagonal, per state) and references.
-        w = self.weights
-        wx = np.zeros(self.nx)
-        wx[self._act] = w.q_weight
-        wx[self.n:2 * self.n] = w.v_weight
-        wx[2 * self.n:] = w.p_weight
-        self._wx = wx
-        self._xref0 = np.zeros(self.nx)
-        self._xref0[2 * self.n:] = w.p_target_kpa
-        reg = np.concatenate([np.repeat(2.0 * w.du_weight * self._block_len, self.nu),
-                              np.full(2 * self.n, 2.0 * w.slack_weight)])
-        self._reg = np.diag(reg)
-        self._g_slack = np.concatenate([np.zeros(self.nzr), np.full(2 * self.n, w.slack_l1)])
-
-        # Variable bounds (all finite) and the constant parts of the constraint matrix.
-        slew = self.limits.slew_per_step_kpa
-        self._lbx = np.concatenate([np.tile(-slew, self.nb), np.zeros(2 * self.n)])
-        self._ubx = np.concatenate([np.tile(slew, self.nb), np.full(2 * self.n, opt.slack_max_rad)])
         self.m = self.N * self.n + self.nb * self.nu
-        A = np.zeros((self.m, self.nz))
-        for k in range(self.N):
-            rows = slice(k * self.n, (k + 1) * self.n)
-            A[rows, self.nzr:self.nzr + self.n] = -np.eye(self.n)        # q − s+ + s− within limits
-            A[rows, self.nzr + self.n:] = np.eye(self.n)
-        off = self.N * self.n
-        for b, k in enumerate(self._block_ends):
-            A[off + b * self.nu: off + (b + 1) * self.nu, :self.nzr] = np.kron(self._E[k], np.eye(self.nu))
-        self._A_const = A
 
-        hs = ca.Sparsity.dense(self.nz, self.nz)
-        As = ca.Sparsity.dense(self.m, self.nz)
+        model_fn, condense_fn, feedback_fn, rollout_fn = self._functions()
+        lib = {"cache": opt.cache_dir, "enabled": opt.compile}
+        res_m = compile_function(model_fn, opt_level=opt.opt_level, **lib)
+        res_c = compile_function(condense_fn, opt_level=opt.condense_opt_level, **lib)
+        res_f = compile_function(feedback_fn, opt_level=opt.condense_opt_level, **lib)
+        res_r = compile_function(rollout_fn, opt_level=opt.opt_level, **lib)
+
+        N, n, nx, nu, nz, m = self.N, self.n, self.nx, self.nu, self.nz, self.m
+        ny = nx + nu + 1
+        self._io = io = {
+            "XB": _f(nx, N + 1), "AB": _f(n, N + 1), "K": _f(n, nx * (N + 1)), "AL": _f(n, N + 1),
+            "Y": _f(2 * n, ny * N), "u_prev": _f(nu), "h": _f(nz, nz), "a": _f(m, nz),
+            "Zw": _f(*condense_fn.size_out("Zw")), "goal": _f(self.na), "z": _f(nz), "x0": _f(nx),
+            "XP": _f(nx, N + 1), "AP": _f(n, N + 1), "UP": _f(nu, N),
+            "g": _f(nz), "lba": _f(m), "uba": _f(m),
+            "lbx": np.concatenate([np.tile(-self.limits.slew_per_step_kpa, self.nb), np.zeros(2 * n)]),
+            "ubx": np.concatenate([np.tile(self.limits.slew_per_step_kpa, self.nb), np.full(2 * n, opt.slack_max_rad)]),
+        }
+        self._model = _Buffers(res_m.function, io)
+        self._condense = _Buffers(res_c.function, io)
+        self._feedback = _Buffers(res_f.function, io)
+        self._rollout = _Buffers(res_r.function, io)
+
+        hs, As = ca.Sparsity.dense(nz, nz), ca.Sparsity.dense(m, nz)
         self._qp = ca.conic("rti_qp", "qpoases", {"h": hs, "a": As},
-                            {"printLevel": "none", "error_on_fail": False, "sparse": False})
+                            {"printLevel": "none", "error_on_fail": False, "sparse": False,
+                             "nWSR": opt.qp_max_iterations})
+        qp_io = {"h": io["h"], "g": io["g"], "a": io["a"], "lba": io["lba"], "uba": io["uba"], "lbx": io["lbx"],
+                 "ubx": io["ubx"], "x": io["z"]}
         self._qp_buf, self._qp_eval = self._qp.buffer()
-        shapes = {"h": (self.nz, self.nz), "g": (self.nz,), "a": (self.nz, self.m), "lba": (self.m,),
-                  "uba": (self.m,), "lbx": (self.nz,), "ubx": (self.nz,), "x": (self.nz,)}
-        self._qp_io = {k: np.zeros(v) for k, v in shapes.items()}
-        self._qp_io["lbx"][:], self._qp_io["ubx"][:] = self._lbx, self._ubx
         for k in ("h", "g", "a", "lba", "uba", "lbx", "ubx"):
-            self._qp_buf.set_arg(self._qp.index_in(k), memoryview(self._qp_io[k]))
-        self._qp_buf.set_res(self._qp.index_out("x"), memoryview(self._qp_io["x"]))
-        self.build = BuildInfo(res_c, time.perf_counter() - t0)
-        self._prep: _Prepared | None = None
+            self._qp_buf.set_arg(self._qp.index_in(k), _flat(qp_io[k]))
+        self._qp_buf.set_res(self._qp.index_out("x"), _flat(qp_io["x"]))
+        self._qp_io = qp_io
+        self.build = BuildInfo(res_m, time.perf_counter() - t0, {"condense": res_c, "feedback": res_f,
+                                                                   "rollout": res_r})
+        self._prepared = False
         self._plan: np.ndarray | None = None     # (N, nu) last planned commands, [0] = next to send
-        self._xbar: np.ndarray | None = None
-        self._abar: np.ndarray | None = None
-        self._u_prev: np.ndarray | None = None
-        self._x_pred: np.ndarray | None = None
-        self._a_pred: np.ndarray | None = None
+        self._u_prev: np.ndarray | None = None   # the command in force
+        self._have_pred = False                  # io['XP'], io['AP'] hold the last solution's prediction
         self._x0: np.ndarray | None = None
 
+    # ------------------------------------------------------------------ the compiled functions
+    def _functions(self) -> tuple[ca.Function, ca.Function, ca.Function, ca.Function]:
+        """model: (XB (nx, N+1), AB (n, N+1)) -> (K (n, nx·(N+1)), AL (n, N+1), Y (2n, ny·N));
+        condense: Y -> (h (nz, nz), a (m, nz), Zw = W^½ S (N·nk, nzr)); feedback: (Y, u_prev, Zw, x0, goal)
+        -> (g, lba, uba); rollout: (Y, K, AL, u_prev, z, x0) -> (XP (nx, N+1), AP (n, N+1), UP (nu, N));
+        ny = nx + nu + 1; Y_k = the q, v rows of
+        x_{k+1} = Y_k [x_k; u_k; 1] (the pressure rows are constant)."""
+        N, n, nx, nu, h, na = self.N, self.n, self.nx, self.nu, self.dt_s, self.na
+        nb, nzr, ny = self.nb, self.nzr, nx + nu + 1
+        D, G = self.tr.p_decay, self.tr.p_gain
+        # model, per node: linearised residual R + Jx (x − x̄) + Ja (a − ā) = 0 → a = α + K x
+        x, a = ca.SX.sym("x", nx), ca.SX.sym("a", n)
+        res = self.tr.residual(x, a)
+        J = ca.jacobian(res, ca.vertcat(x, a))
+        Jx, Ja = J[:, :nx], J[:, nx:]
+        sol = ca.solve(Ja, ca.horzcat(Jx, res - ca.mtimes(Jx, x)))
+        node = ca.Function("rti_node", [x, a], [-sol[:, :nx], a - sol[:, nx]])
+        # per stage: trapezoid q' = q + h/2 (v + v'), v' = v + h/2 (a + a'), a' = α' + K' x', p' = D p + G u
+        K0, K1 = ca.SX.sym("K0", n, nx), ca.SX.sym("K1", n, nx)
+        al0, al1 = ca.SX.sym("al0", n), ca.SX.sym("al1", n)
+        Kq1, Kv1, Kp1 = K1[:, :n], K1[:, n:2 * n], K1[:, 2 * n:]
+        I = ca.DM.eye(n)
+        Mv = I - 0.5 * h * Kv1 - 0.25 * h * h * Kq1
+        rhs = ca.horzcat(0.5 * h * (K0[:, :n] + Kq1), I + 0.5 * h * K0[:, n:2 * n] + 0.25 * h * h * Kq1,
+                         0.5 * h * (K0[:, 2 * n:] + ca.mtimes(Kp1, ca.diag(D))), 0.5 * h * ca.mtimes(Kp1, ca.diag(G)),
+                         0.5 * h * (al0 + al1))
+        Yv = ca.solve(Mv, rhs)
+        Yq = ca.horzcat(I, 0.5 * h * I, ca.DM.zeros(n, ny - 2 * n)) + 0.5 * h * Yv
+        stage = ca.Function("rti_stage", [K0, al0, K1, al1], [ca.vertcat(Yq, Yv)])
+        XB, AB = ca.MX.sym("XB", nx, N + 1), ca.MX.sym("AB", n, N + 1)
+        Kall, ALall = node.map(N + 1, "serial")(XB, AB)
+        Yall = stage.map(N, "serial")(Kall[:, :nx * N], ALall[:, :N], Kall[:, nx:], ALall[:, 1:])
+        model = ca.Function("rti_model", [XB, AB], [Kall, ALall, Yall], ["XB", "AB"], ["K", "AL", "Y"])
+
+        # constant pressure prediction: p_k = ZpR[k] r + diag(D^k) p0 + P[k] ⊙ u_prev
+        blk = [np.kron(self._E[k], np.eye(nu)) for k in range(N)]    # (nu, nzr): u_k − u_prev = blk[k] r
+        ZpR, P = [np.zeros((nu, nzr))], [np.zeros(nu)]
+        for k in range(N):
+            ZpR.append(D[:, None] * ZpR[k] + G[:, None] * blk[k])
+            P.append(D * P[k] + G)
+        w = self.weights
+        wq, wv, wp = w.q_weight, w.v_weight, w.p_weight
+        # p part of the cost, summed over k = 1..N: Hp, Gxp (p0 columns), gradient affine in u_prev
+        Hp = sum(2.0 * wp * ZpR[k].T @ ZpR[k] for k in range(1, N + 1))
+        Gxp = np.zeros((nzr, nx))
+        Gxp[:, 2 * n:] = sum(2.0 * wp * ZpR[k].T * (D ** k)[None, :] for k in range(1, N + 1))
+        Gup = sum(2.0 * wp * ZpR[k].T * P[k][None, :] for k in range(1, N + 1))
+        gp0 = sum(-2.0 * wp * ZpR[k].T @ np.full(nu, w.p_target_kpa) for k in range(1, N + 1))
+
+        Y = ca.MX.sym("Y", 2 * n, ny * N)
+        u_prev = ca.MX.sym("u_prev", nu)
+        sp = ca.sparsify
+        # S_k = the q, v rows of x_k's sensitivity to the rates r (2n, nzr); the sparsity tracks causality.
+        # The response to x0 and the constants (the free response) is formed in the feedback call.
+        S = [ca.MX(2 * n, nzr)]
+        for k in range(N):
+            Yk = Y[:, k * ny:(k + 1) * ny]
+            S.append(ca.mtimes(Yk[:, :2 * n], S[k]) + ca.mtimes(Yk[:, 2 * n:nx], sp(ca.DM(ZpR[k])))
+                     + ca.mtimes(Yk[:, nx:nx + nu], sp(ca.DM(blk[k]))))
+        wrow = np.concatenate([np.where(np.isin(np.arange(n), self._act), wq, 0.0), np.full(n, wv)])
+        keep = np.flatnonzero(wrow > 0)
+        nk = len(keep)
+        Wsel = np.zeros((nk, 2 * n))
+        Wsel[np.arange(nk), keep] = np.sqrt(wrow[keep])
+        Zw = ca.vertcat(*[ca.mtimes(sp(ca.DM(Wsel)), S[k]) for k in range(1, N + 1)])   # W^½ S, (N·nk, nzr)
+        # H = 2 SᵀWS by block columns: block b's rates act from step start_b on, so only the rows of later
+        # stages enter, and only the upper block triangle is multiplied.
+        starts = np.concatenate([[0], np.cumsum(self._block_len)[:-1]]).astype(int)
+        cols, diag = [], []
+        for b in range(nb):
+            rows = list(range(starts[b] * nk, N * nk))   # stages k >= start_b + 1
+            hb = 2.0 * ca.mtimes(Zw[rows, :(b + 1) * nu].T, Zw[rows, b * nu:(b + 1) * nu])
+            cols.append(ca.vertcat(hb, ca.MX((nb - b - 1) * nu, nu)))
+            diag.append(hb[b * nu:, :])
+        H_up = ca.horzcat(*cols)
+        reg = np.diag(2.0 * w.du_weight * np.repeat(self._block_len, nu))
+        H_r = H_up + H_up.T - ca.diagcat(*diag) + ca.DM(Hp + reg)
+        Hs = ca.diagcat(H_r, ca.DM(np.diag(np.full(2 * n, 2.0 * w.slack_weight))))
+        slack_rows = ca.DM(np.tile(np.hstack([-np.eye(n), np.eye(n)]), (N, 1)))
+        p_rows = np.vstack([blk[k] for k in self._block_ends])
+        A = ca.vertcat(ca.horzcat(ca.vertcat(*[S[k][:n, :] for k in range(1, N + 1)]), slack_rows),
+                       ca.horzcat(ca.DM(p_rows), ca.DM.zeros(nb * nu, 2 * n)))
+        condense = ca.Function("rti_condense", [Y], [ca.densify(e) for e in (Hs, A, Zw)], ["Y"], ["h", "a", "Zw"])
+
+        # feedback: free response (r = 0) from x0, gradient and bounds
+        x0, goal = ca.MX.sym("x0", nx), ca.MX.sym("goal", na)
+        Zwin = ca.MX.sym("Zw", N * nk, nzr)
+        xf, err, qf = x0, [], []
+        ref = ca.vertcat(ca.MX(n, 1), ca.MX(n, 1))
+        ref[self._act.tolist()] = goal
+        for k in range(N):
+            Yk = Y[:, k * ny:(k + 1) * ny]
+            xf = ca.vertcat(ca.mtimes(Yk, ca.vertcat(xf, u_prev, 1)), ca.DM(D) * xf[2 * n:] + ca.DM(G) * u_prev)
+            err.append(ca.mtimes(ca.DM(Wsel), xf[:2 * n] - ref))
+            qf.append(xf[:n])
+        g = ca.vertcat(2.0 * ca.mtimes(Zwin.T, ca.vertcat(*err)) + ca.mtimes(ca.DM(Gxp), x0)
+                       + ca.mtimes(ca.DM(Gup), u_prev) + ca.DM(gp0), ca.DM(np.full(2 * n, w.slack_l1)))
+        qf = ca.vertcat(*qf)
+        lba = ca.vertcat(ca.DM(np.tile(self._qmin, N)) - qf, ca.repmat(ca.DM(self.limits.p_min_kpa) - u_prev, nb))
+        uba = ca.vertcat(ca.DM(np.tile(self._qmax, N)) - qf, ca.repmat(ca.DM(self.limits.p_max_kpa) - u_prev, nb))
+        fb = ca.Function("rti_feedback", [Y, u_prev, Zwin, x0, goal], [g, lba, uba],
+                         ["Y", "u_prev", "Zw", "x0", "goal"], ["g", "lba", "uba"])
+
+        # rollout of the linearised prediction for a QP solution z from x0
+        K, AL = ca.MX.sym("K", n, nx * (N + 1)), ca.MX.sym("AL", n, N + 1)
+        z = ca.MX.sym("z", self.nz)
+        U = ca.repmat(u_prev, 1, N) + ca.mtimes(ca.reshape(z[:nzr], nu, nb), ca.DM(self._E.T))
+        xs, acc = [x0], []
+        for k in range(N + 1):
+            acc.append(AL[:, k] + ca.mtimes(K[:, k * nx:(k + 1) * nx], xs[k]))
+            if k < N:
+                Yk = Y[:, k * ny:(k + 1) * ny]
+                qv = ca.mtimes(Yk, ca.vertcat(xs[k], U[:, k], 1))
+                xs.append(ca.vertcat(qv, ca.DM(D) * xs[k][2 * n:] + ca.DM(G) * U[:, k]))
+        rollout = ca.Function("rti_rollout", [Y, K, AL, u_prev, z, x0], [ca.horzcat(*xs), ca.horzcat(*acc), U],
+                              ["Y", "K", "AL", "u_prev", "z", "x0"], ["XP", "AP", "UP"])
+        return model, condense, fb, rollout
+
     def _qp_stats(self) -> dict:
-        """Solver statistics of the buffered QP call (its own memory slot)."""
-        for mem in (1, 0):
-            try:
-                return self._qp.stats(mem)
-            except RuntimeError:
-                continue
-        return {}
+        """Solver statistics of the last buffered QP call (the buffer's own memory slot)."""
+        return self._qp_buf.stats()
 
     # ------------------------------------------------------------------ protocol
     def reset(self, estimate: StateEstimate, u_prev_kpa: np.ndarray | None = None) -> None:
@@ -239,11 +357,11 @@ class RealtimeNmpc:
         check_estimate(self.params, estimate)
         x0 = estimate.state_vector()
         u_prev = np.asarray(estimate.p_kpa if u_prev_kpa is None else u_prev_kpa, dtype=float).reshape(-1)
-        u_prev = np.clip(u_prev, self.limits.p_min_kpa, self.limits.p_max_kpa)
-        self._u_prev = u_prev
-        self._xbar = np.tile(x0, (self.N + 1, 1))
-        self._abar = np.zeros((self.N + 1, self.n))
-        self._plan, self._x_pred, self._prep, self._x0 = None, None, None, x0
+        self._u_prev = np.clip(u_prev, self.limits.p_min_kpa, self.limits.p_max_kpa)
+        self._plan, self._have_pred, self._x0 = None, False, x0
+        self._io["XB"][:] = x0[:, None]
+        self._io["AB"][:] = 0.0
+        self._prepared = False
         self.prepare()
 
     def step(self, t_s: float, estimate: StateEstimate, goal_rad: np.ndarray) -> ControlStep:
@@ -251,14 +369,14 @@ class RealtimeNmpc:
         t0 = time.perf_counter()
         goal = check_goal(self.params, goal_rad)
         check_estimate(self.params, estimate)
-        if self._prep is None:
+        if not self._prepared:
             self.reset(estimate)
         out = self.feedback(estimate.state_vector(), goal)
         t1 = time.perf_counter()
         prep = self.prepare()
         t2 = time.perf_counter()
         info = dict(out.info)
-        info.update(prepare_s=t2 - t1, model_s=prep.model_s, condense_s=prep.condense_s)
+        info.update(prepare_s=t2 - t1, **prep)
         info["overhead_s"] = (t2 - t0) - info["model_s"] - info["condense_s"] - info["qp_s"]
         return ControlStep(out.u_kpa, out.x_pred, out.status, t2 - t0, 1, out.fallback_used, info)
 
@@ -278,134 +396,66 @@ class RealtimeNmpc:
     # ------------------------------------------------------------------ the two phases
     def feedback(self, x0: np.ndarray, goal_rad: np.ndarray) -> ControlStep:
         """Feedback phase: the command for the measured state x0 (nx,) and goal (na,) from the prepared
-        QP. Stores the solution so prepare() can shift it. info: latency_s, qp_s, qp_iterations."""
+        QP, then the rollout of its predicted trajectory. info: latency_s (x0 in → command out), qp_s,
+        qp_iterations (qpOASES working-set changes), enforce_changed, slack_max_rad."""
         t0 = time.perf_counter()
-        pr = self._prep
+        io = self._io
         x0 = np.asarray(x0, dtype=float).reshape(-1)
-        qb = self._qp_io
-        np.add(pr.g0, self._g_slack, out=qb["g"])
-        qb["g"] += pr.Gx @ x0
-        qb["g"] -= pr.Gg @ goal_rad
-        nq = self.N * self.n
-        dq = pr.Tq @ x0
-        qb["lba"][:] = pr.lbA0
-        qb["uba"][:] = pr.ubA0
-        qb["lba"][:nq] -= dq
-        qb["uba"][:nq] -= dq
-        qb["h"][:] = pr.H
-        qb["a"][:] = pr.A
+        io["x0"][:] = x0
+        io["goal"][:] = goal_rad
+        self._feedback.eval()
         tq = time.perf_counter()
         self._qp_eval()
         stats = self._qp_stats()
         qp_s = time.perf_counter() - tq
-        z = qb["x"].copy()
+        z = io["z"]
+        u_prev = io["u_prev"].copy()      # the command in force when this QP was prepared
         ok = bool(stats.get("success", False)) and bool(np.all(np.isfinite(z)))
         if ok:
-            u_all = pr.u_prev + np.einsum("kb,bi->ki", self._E, z[:self.nzr].reshape(self.nb, self.nu))
-            x_pred = pr.c + pr.S @ z + pr.T @ x0
-            status, fallback = "ok", False
-            self._plan = u_all
-            self._x_pred = x_pred
-            self._a_pred = self._alpha + np.einsum("kij,kj->ki", self._K, x_pred)
+            u_raw, status, fallback = u_prev + z[:self.nu], "ok", False
         else:
-            x_pred = None
+            reason = stats.get("return_status")
             if self._plan is not None and len(self._plan) > 1:
                 self._plan = self._plan[1:]
-                u_all, status = self._plan, f"fallback: shifted previous plan (qp: {stats.get('return_status')})"
+                u_raw, status = self._plan[0], f"fallback: shifted previous plan (qp: {reason})"
             else:
                 self._plan = None
-                u_all, status = np.tile(pr.u_prev, (self.N, 1)), f"fallback: hold (qp: {stats.get('return_status')})"
-            self._x_pred = None
+                u_raw, status = u_prev, f"fallback: hold (qp: {reason})"
             fallback = True
-        u, changed = self.limits.enforce(u_all[0], pr.u_prev)
-        self._u_prev = u
-        self._x0 = x0
-        info = {"latency_s": time.perf_counter() - t0, "qp_s": qp_s,
-                "qp_iterations": int(stats.get("iter_count", -1)), "enforce_changed": changed,
-                "slack_max_rad": float(z[self.nzr:].max()) if ok else float("nan")}
+        u, changed = self.limits.enforce(u_raw, u_prev)
+        latency = time.perf_counter() - t0
+        if ok:
+            self._rollout.eval()
+            x_pred = io["XP"].T.copy()
+            self._plan = io["UP"].T.copy()
+        else:
+            x_pred = None
+        self._have_pred = ok
+        self._u_prev, self._x0 = u, x0
+        info = {"latency_s": latency, "qp_s": qp_s, "qp_iterations": int(stats.get("iter_count", -1)),
+                "enforce_changed": changed, "slack_max_rad": float(z[self.nzr:].max()) if ok else float("nan")}
         return ControlStep(u, x_pred, status, time.perf_counter() - t0, 1, fallback, info)
 
-    def prepare(self, shift: bool = True) -> _Prepared:
-        """Preparation phase: shift the last solution, linearise the inverse-dynamics residual at every
-        node (one compiled call), eliminate the accelerations (a = alpha_k + K_k·x from the linearised
-        residual, M(q) invertible), solve the trapezoidal rule for x_{k+1} (affine in x_k, u_k) and
-        condense the QP onto the rate blocks for the next feedback. shift=False re-linearises at the
-        last solution itself (a further SQP iteration for the same instant, used to converge)."""
-        N, nx, nu, n, h = self.N, self.nx, self.nu, self.n, self.dt_s
-        u_prev = self._u_prev
-        if self._prep is not None and self._x_pred is not None:
-            xp, ap = self._x_pred, self._a_pred
-            self._xbar = np.vstack([xp[1:], xp[-1:]]) if shift else xp.copy()
-            self._abar = np.vstack([ap[1:], ap[-1:]]) if shift else ap.copy()
-        elif self._prep is not None:
-            self._xbar = np.tile(self._x0, (N + 1, 1))
-            self._abar = np.zeros((N + 1, n))
+    def prepare(self, shift: bool = True) -> dict:
+        """Preparation phase: linearisation points from the last prediction (shifted by one step, or
+        itself with shift=False: a further SQP iteration for the same instant), then the compiled model
+        and condensing calls; the command in force is the last one sent. Returns {'model_s',
+        'condense_s'} [s]."""
+        io = self._io
+        if self._have_pred:
+            if shift:
+                io["XB"][:, :-1], io["AB"][:, :-1] = io["XP"][:, 1:], io["AP"][:, 1:]
+                io["XB"][:, -1], io["AB"][:, -1] = io["XP"][:, -1], io["AP"][:, -1]
+            else:
+                io["XB"][:], io["AB"][:] = io["XP"], io["AP"]
+        elif self._prepared:   # after a failed QP: hold the last measured state
+            io["XB"][:] = self._x0[:, None]
+            io["AB"][:] = 0.0
+        io["u_prev"][:] = self._u_prev
         t0 = time.perf_counter()
-        self._xs_in[:] = self._xbar
-        self._as_in[:] = self._abar
-        self._stage_eval()
+        self._model.eval()
         t1 = time.perf_counter()
-        R = self._res_out                       # (N+1, n)
-        J = self._jac_out.transpose(0, 2, 1)    # (N+1, n, nx + n), stored column-major
-        Jx, Ja = J[:, :, :nx], J[:, :, nx:]
-        sol = np.linalg.solve(Ja, np.concatenate(
-            [Jx, (R - np.einsum("kij,kj->ki", Jx, self._xbar))[:, :, None]], axis=2))
-        K = -sol[:, :, :nx]                                   # a_k = alpha_k + K_k x_k
-        alpha = self._abar - sol[:, :, nx]
-        # trapezoid: [I, -h/2 I; -h/2 Kq', I - h/2 Kv'] [q'; v'] = Lx x + Lu u + l  (vectorised over k)
-        K1 = K[1:]
-        Kq, Kv, Kp = K1[:, :, :n], K1[:, :, n:2 * n], K1[:, :, 2 * n:]
-        eye = np.eye(n)
-        My = np.zeros((N, 2 * n, 2 * n))
-        My[:, :n, :n] = eye
-        My[:, :n, n:] = -0.5 * h * eye
-        My[:, n:, :n] = -0.5 * h * Kq
-        My[:, n:, n:] = eye - 0.5 * h * Kv
-        rhs = np.zeros((N, 2 * n, nx + nu + 1))
-        rhs[:, :n, :n] = eye
-        rhs[:, :n, n:2 * n] = 0.5 * h * eye
-        rhs[:, n:, n:2 * n] = eye
-        rhs[:, n:, :nx] += 0.5 * h * K[:-1]
-        rhs[:, n:, 2 * n:nx] += 0.5 * h * Kp * self._p_decay
-        rhs[:, n:, nx:nx + nu] = 0.5 * h * Kp * self._p_gain
-        rhs[:, n:, nx + nu] = 0.5 * h * (alpha[:-1] + alpha[1:])
-        Y = np.linalg.solve(My, rhs)
-        Ad = np.zeros((N, nx, nx))
-        Bd = np.zeros((N, nx, nu))
-        cd = np.zeros((N, nx))
-        Ad[:, :2 * n, :] = Y[:, :, :nx]
-        Ad[:, 2 * n:, 2 * n:] = np.diag(self._p_decay)
-        Bd[:, :2 * n, :] = Y[:, :, nx:nx + nu]
-        Bd[:, 2 * n:, :] = np.diag(self._p_gain)
-        cd[:, :2 * n] = Y[:, :, nx + nu]
-        # Condense: Z_k = [S_k | T_k | c_k] with x_k = S_k z + T_k x0 + c_k, one mat-mat product per stage.
-        nz, nzr = self.nz, self.nzr
-        Z = np.zeros((N + 1, nx, nz + nx + 1))
-        Z[0, :, nz:nz + nx] = np.eye(nx)
-        E = self._E
-        for k in range(N):
-            B_ = Bd[k]
-            np.matmul(Ad[k], Z[k], out=Z[k + 1])
-            Z[k + 1, :, :nzr].reshape(nx, self.nb, nu)[...] += E[k][None, :, None] * B_[:, None, :]
-            Z[k + 1, :, -1] += B_ @ u_prev + cd[k]
-        Zb = Z[1:].reshape(N * nx, nz + nx + 1)
-        W = np.tile(self._wx, N)
-        ZW = (Zb * W[:, None]).T
-        M = 2.0 * (ZW[:nz] @ Zb)                          # [SᵀWS | SᵀWT | SᵀWc]
-        H = M[:, :nz] + self._reg
-        Gx = np.ascontiguousarray(M[:, nz:nz + nx])
-        g0 = M[:, -1] - 2.0 * ZW[:nz] @ np.tile(self._xref0, N)
-        Gg = 2.0 * ZW[:nz].reshape(nz, N, nx)[:, :, self._act].sum(axis=1)
-        S, T, c = Z[:, :, :nz], Z[:, :, nz:nz + nx], Z[:, :, -1]
-        A = self._A_const.copy()
-        nq = N * n
-        A[:nq, :] += S[1:, :n, :].reshape(nq, nz)
-        A = np.ascontiguousarray(A.T)   # raw memory = A column-major, as the QP buffer reads it
-        cq = c[1:, :n].reshape(-1)
-        lbA0 = np.concatenate([np.tile(self._qmin, N) - cq, np.tile(self.limits.p_min_kpa - u_prev, self.nb)])
-        ubA0 = np.concatenate([np.tile(self._qmax, N) - cq, np.tile(self.limits.p_max_kpa - u_prev, self.nb)])
+        self._condense.eval()
         t2 = time.perf_counter()
-        self._prep = _Prepared(np.ascontiguousarray(H), g0, Gx, Gg, A, lbA0, ubA0, c, S, T, u_prev.copy(),
-                               t1 - t0, t2 - t1, np.ascontiguousarray(T[1:, :n, :]).reshape(nq, nx))
-        self._K, self._alpha = K, alpha
-        return self._prep
+        self._prepared = True
+        return {"model_s": t1 - t0, "condense_s": t2 - t1}
