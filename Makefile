@@ -13,7 +13,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/nmpc-arm info --json results/demo/info.json
+	$(BIN)/nmpc-arm compare --out results/demo --json results/demo/compare.json
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
