@@ -20,6 +20,7 @@ from nmpc_arm.estimation.imu import GrubImuEstimator
 from nmpc_arm.estimation.kalman import JointKalman, KalmanSettings
 from nmpc_arm.estimation.mocap import MocapEstimator
 from nmpc_arm.params import grub, king_louie_arm
+from nmpc_arm.pneumatics import ArmPneumatics
 from nmpc_arm.signals import DEFAULT_MOCAP_FRAMES, AccelReading, MocapReading, PressureReading
 
 MOCAP_DT = 1.0 / 300.0
@@ -310,6 +311,12 @@ def test_kalman_settings_validation():
 
 
 # --------------------------------------------------------------------------- grub accelerometers
+# The default ('pneumatic') estimator predicts with the joint model driven by the measured pressures, so
+# a joint held still must be fed the pressures that hold it (the tests before issue 3 fed zeros, which
+# only the 'kinematic' model ignores).
+
+GRUB_MODELS = ["pneumatic", "kinematic"]
+
 
 def _grub_accel(q, v=0.0, length_m=0.35):
     """Closed form for the grub preset (x0 along gravity, z0 the joint axis, sensor at the link1
@@ -317,16 +324,27 @@ def _grub_accel(q, v=0.0, length_m=0.35):
     return np.array([-9.81 * math.cos(q) - length_m * v * v, 9.81 * math.sin(q)])
 
 
+def _holding_pressures(params, q, p_mean_kpa=50.0):
+    """Bladder pressures (2,) that hold the joint still at q: γ0·P0 − γ1·P1 = k_s(q)·q + g(q), with the
+    gravity torque g(q) from pinocchio.computeGeneralizedGravity."""
+    model = params.build_model()
+    g = pin.computeGeneralizedGravity(model, model.createData(), np.array([q]))
+    return ArmPneumatics(params).static_pressures(np.array([q]), g, p_mean_kpa)
+
+
+@pytest.mark.parametrize("model", GRUB_MODELS)
 @pytest.mark.parametrize("q_deg", [-80.0, -45.0, -10.0, 0.0, 25.0, 60.0, 80.0])
-def test_grub_angle_exact_at_rest(q_deg):
-    est = GrubImuEstimator(grub())
+def test_grub_angle_exact_at_rest(q_deg, model):
+    params = grub()
+    est = GrubImuEstimator(params, process_model=model)
     q = math.radians(q_deg)
     got, ratio = est.angle_from_accel(_grub_accel(q))
     assert got == pytest.approx(q, abs=1e-12) and ratio == pytest.approx(1.0, abs=1e-12)
-    est.reset(0.0, np.array([q]), np.zeros(2))
+    p_hold = _holding_pressures(params, q)
+    est.reset(0.0, np.array([q]), p_hold)
     for k in range(1, 6):
         t = 0.01 * k
-        e = est.update(t, [AccelReading(t, _grub_accel(q)), PressureReading(t, np.zeros(2))])
+        e = est.update(t, [AccelReading(t, _grub_accel(q)), PressureReading(t, p_hold)])
     assert e.q_rad[0] == pytest.approx(q, abs=1e-9) and abs(e.v_rad_s[0]) < 1e-9
 
 
@@ -355,9 +373,10 @@ def test_grub_rejects_gravity_along_joint_axis():
 
 
 def test_grub_ramp_velocity_converges_with_motion_compensation():
-    """Constant 1 rad/s swing; the readings contain the centripetal term, which the estimator removes
-    with its own velocity estimate: angle and velocity converge to the truth."""
-    est = GrubImuEstimator(grub(), compensate_motion=True)
+    """'kinematic' model (compensate_motion is its option): constant 1 rad/s swing; the readings contain
+    the centripetal term, which the estimator removes with its own velocity estimate: angle and
+    velocity converge to the truth."""
+    est = GrubImuEstimator(grub(), process_model="kinematic", compensate_motion=True)
     est.reset(0.0, np.array([-0.5]), np.zeros(2))
     dt, w = 0.005, 1.0
     for k in range(1, 201):
@@ -368,36 +387,45 @@ def test_grub_ramp_velocity_converges_with_motion_compensation():
     assert e.q_rad[0] == pytest.approx(-0.5 + w * 1.0, abs=1e-6)
 
 
-def test_grub_noise_accuracy_at_rest():
+@pytest.mark.parametrize("model", GRUB_MODELS)
+def test_grub_noise_accuracy_at_rest(model):
     """0.05 m/s² accelerometer noise → raw angle std σ/g = 5.1e-3 rad; the filtered estimate of a
-    still joint must be well below that (the CV filter averages)."""
-    sigma = 0.05
-    est = GrubImuEstimator(grub(), accel_noise_m_s2=sigma, kalman=KalmanSettings(process_noise=1.0))
+    still joint must be well below that: within 1.5× the steady-state CV filter's posterior std
+    (scipy DARE) for both models — the accuracy of the 'kinematic' estimator before issue 3 — with
+    the holding pressures read with 0.3 kPa noise (the 'pneumatic' model's input)."""
+    sigma, sigma_p = 0.05, 0.3
+    params = grub()
+    kalman = KalmanSettings(process_noise=1.0) if model == "kinematic" else None   # pneumatic: default
+    est = GrubImuEstimator(params, process_model=model, accel_noise_m_s2=sigma, pressure_noise_kpa=sigma_p,
+                           kalman=kalman)
     q = math.radians(30.0)
-    est.reset(0.0, np.array([0.0]), np.zeros(2))
+    p_hold = _holding_pressures(params, q)
+    est.reset(0.0, np.array([0.0]), p_hold)
     rng = np.random.default_rng(5)
     errs = []
     for k in range(1, 401):
         t = 0.005 * k
         reading = AccelReading(t, _grub_accel(q) + rng.normal(0, sigma, 2))
-        e = est.update(t, [reading, PressureReading(t, np.zeros(2))])
+        e = est.update(t, [reading, PressureReading(t, p_hold + rng.normal(0, sigma_p, 2))])
         if t > 1.0:
             errs.append(e.q_rad[0] - q)
     rms = math.sqrt(np.mean(np.square(errs)))
     p_post, _, _ = _steady_state_cv(1.0, (sigma / 9.81) ** 2, 0.005)
-    assert rms < 1.5 * math.sqrt(p_post[0, 0]) < sigma / 9.81
+    assert rms < 1.5 * math.sqrt(p_post[0, 0]) < sigma / 9.81, (model, rms)
 
 
-def test_grub_nan_and_shock_samples_degrade_then_long_outage_raises():
-    est = GrubImuEstimator(grub(), max_outage_s=0.05)
+@pytest.mark.parametrize("model", GRUB_MODELS)
+def test_grub_nan_and_shock_samples_degrade_then_long_outage_raises(model):
+    est = GrubImuEstimator(grub(), process_model=model, max_outage_s=0.05)
     q = math.radians(20.0)
-    est.reset(0.0, np.array([q]), np.zeros(2))
-    e = est.update(0.01, [AccelReading(0.01, np.array([np.nan, 1.0])), PressureReading(0.01, np.zeros(2))])
+    p = _holding_pressures(grub(), q)   # held still: the prediction through rejected samples is the truth
+    est.reset(0.0, np.array([q]), p)
+    e = est.update(0.01, [AccelReading(0.01, np.array([np.nan, 1.0])), PressureReading(0.01, p)])
     assert e.degraded and np.isfinite(e.q_rad).all() and e.q_rad[0] == pytest.approx(q, abs=1e-12)
-    e = est.update(0.02, [AccelReading(0.02, 3.0 * _grub_accel(q)), PressureReading(0.02, np.zeros(2))])
+    e = est.update(0.02, [AccelReading(0.02, 3.0 * _grub_accel(q)), PressureReading(0.02, p)])
     assert e.degraded and e.q_rad[0] == pytest.approx(q, abs=1e-12)
     with pytest.raises(ShapeError):
         est.update(0.03, [AccelReading(0.03, np.zeros(3))])
     with pytest.raises(SensorError) as exc:
-        est.update(0.06, [PressureReading(0.06, np.zeros(2))])
+        est.update(0.06, [PressureReading(0.06, p)])
     assert exc.value.sensor == "accelerometer" and exc.value.limit_s == 0.05
