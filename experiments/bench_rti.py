@@ -91,7 +91,7 @@ def run(cfg: BenchConfig) -> dict:
     goal = np.radians(cfg.goal_deg)
     ctrls = {v: make_controller(v, params, cfg) for v in cfg.variants}
     xs = {v: x_init.copy() for v in cfg.variants}
-    for v, c in ctrls.items():
+    for c in ctrls.values():
         c.reset(StateEstimate(0.0, x_init[:n], x_init[n:2 * n], x_init[2 * n:]))
     keys = ("solve_time_s", "latency_s", "prepare_s", "model_s", "condense_s", "qp_s", "overhead_s")
     rec = {v: {k: [] for k in (*keys, "qp_iterations")} for v in cfg.variants}

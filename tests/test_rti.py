@@ -1,6 +1,8 @@
 """RealtimeNmpc: the real-time iteration solves the coupled NMPC's problem, reaches goals within every
 limit on the simulated robot, falls back safely, and reuses its compiled code."""
 
+import warnings
+
 import numpy as np
 import pytest
 
@@ -53,6 +55,66 @@ def test_options_are_validated():
         RtiOptions(opt_level="-O9")
 
 
+def test_prediction_step_must_equal_the_control_period(arm, cache):
+    with pytest.raises(ParameterError, match="step_s"):
+        RealtimeNmpc(arm, options=RtiOptions(step_s=2.0 / 300.0, cache_dir=cache))
+    with pytest.raises(ParameterError, match="step_s"):
+        RtiOptions(step_s=-1.0)
+    c = RealtimeNmpc(arm, options=RtiOptions(step_s=1.0 / 300.0, cache_dir=cache))
+    assert c.dt_s == c.tr.h == 1.0 / 300.0
+
+
+def test_qp_iterations_are_this_calls_working_set_changes(arm, cache, first_build):
+    """The first (cold) QP's count equals a fresh qpOASES solve of the same QP; re-solving the
+    unchanged QP from its own optimal working set needs exactly 0 changes."""
+    import casadi as ca
+
+    c = RealtimeNmpc(arm, options=RtiOptions(cache_dir=cache))
+    est = _rest_estimate(arm)
+    c.reset(est, est.p_kpa)
+    first = c.feedback(est.state_vector(), GOAL_RAD)
+    io = c._io
+    ref_qp = ca.conic("rti_qp_fresh", "qpoases", {"h": ca.Sparsity.dense(c.nz, c.nz),
+                                                  "a": ca.Sparsity.dense(c.m, c.nz)},
+                      {"printLevel": "none", "error_on_fail": False, "sparse": False})
+    ref = ref_qp(h=io["h"], g=io["g"], a=io["a"], lba=io["lba"], uba=io["uba"], lbx=io["lbx"], ubx=io["ubx"])
+    assert ref_qp.stats()["success"]
+    assert first.info["qp_iterations"] == ref_qp.stats()["iter_count"] >= 1
+    np.testing.assert_allclose(io["z"], np.asarray(ref["x"]).ravel(), atol=1e-8)
+    again = c.feedback(est.state_vector(), GOAL_RAD)   # no preparation in between: the same QP
+    assert again.info["qp_iterations"] == 0
+    np.testing.assert_allclose(again.u_kpa, first.u_kpa, atol=1e-12)
+
+
+def test_without_a_compiler_the_interpreter_gives_the_same_commands(arm, cache, first_build, monkeypatch):
+    """No C compiler: every function runs in CasADi's interpreter, with a RuntimeWarning, and the
+    commands equal the compiled controller's (1e-9 kPa, rounding only)."""
+    import nmpc_arm.codegen as codegen
+
+    if codegen.find_compiler() is None:
+        pytest.skip("no C compiler for the compiled reference")
+    compiled = RealtimeNmpc(arm, options=RtiOptions(cache_dir=cache))
+    assert compiled.build.extra["condense"].path is not None
+    monkeypatch.setattr(codegen, "find_compiler", lambda: None)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        interp = RealtimeNmpc(arm, options=RtiOptions(cache_dir=cache))
+    results = (interp.build.stage, *interp.build.extra.values())
+    texts = [str(w.message) for w in caught if issubclass(w.category, RuntimeWarning)]
+    assert len(results) == 4 and sum("no C compiler" in t for t in texts) == len(results)
+    assert all(r.path is None and not r.compiled_now and not r.cached for r in results)
+    compiled = RealtimeNmpc(arm, options=RtiOptions(cache_dir=cache))
+    est = _rest_estimate(arm)
+    for c in (interp, compiled):
+        c.reset(est, est.p_kpa)
+    for k in range(3):
+        a = interp.step(k / 300.0, est, GOAL_RAD)
+        b = compiled.step(k / 300.0, est, GOAL_RAD)
+        assert a.status == b.status == "ok"
+        np.testing.assert_allclose(a.u_kpa, b.u_kpa, atol=1e-9)
+        np.testing.assert_allclose(a.x_pred, b.x_pred, atol=1e-9)
+
+
 def test_goal_outside_limits_raises(arm, first_build):
     est = _rest_estimate(arm)
     first_build.reset(est)
@@ -78,6 +140,51 @@ def test_converged_iterations_solve_the_coupled_nmpc_problem(arm, cache):
     np.testing.assert_allclose(out.u_kpa, r.u_kpa, atol=1e-2)
     np.testing.assert_allclose(out.x_pred[:, :12], r.x_pred[:, :12], atol=1e-3)
     np.testing.assert_allclose(out.x_pred[:, 12:], r.x_pred[:, 12:], atol=1e-2)
+
+
+def test_condensed_qp_is_the_transcriptions_cost_and_limits_along_the_rollout(arm, cache):
+    """For rate vectors z (slacks 0), the condensed QP's ½zᵀHz + gᵀz equals the Transcription's cost f
+    along the rolled-out trajectory minus f at z = 0 (1e-7 relative), and the joint-limit rows A·z equal
+    the rolled-out angles minus the free response (1e-10 rad): H, g, A and the rollout are one model."""
+    import casadi as ca
+
+    c = RealtimeNmpc(arm, options=RtiOptions(cache_dir=cache))
+    dyn = ArmDynamics(arm)
+    q0 = np.radians([5.0, 20.0, -10.0, 15.0, 40.0, 10.0])
+    est = StateEstimate(0.0, q0, np.linspace(-0.3, 0.3, 6), dyn.static_pressures(q0) + 3.0)
+    c.reset(est)
+    c.step(0.0, est, GOAL_RAD)          # linearise around a non-trivial predicted trajectory
+    x0 = est.state_vector() + 0.01
+    c.feedback(x0, GOAL_RAD)            # g, bounds for this x0 and goal
+    io, tr = c._io, c.tr
+    H, g, A = io["h"].copy(), io["g"].copy(), io["a"].copy()
+    lba = io["lba"].copy()
+    f = ca.Function("f", [tr.w, tr.p], [tr.f])
+    wb = tr.w_blocks
+
+    def cost_and_q(z):
+        io["z"][:] = z
+        c._rollout.eval()
+        xs, us = io["XP"].T, io["UP"].T
+        w = np.zeros(wb.size)
+        for k in range(c.N + 1):
+            w[wb[("x", k)]] = xs[k]
+            w[wb[("up", k)]] = io["u_prev"] if k == 0 else us[k - 1]
+            if k < c.N:
+                w[wb[("u", k)]] = us[k]
+        return float(f(w, GOAL_RAD)), xs[1:, :c.n].reshape(-1)
+
+    f0, q_free = cost_and_q(np.zeros(c.nz))
+    np.testing.assert_allclose(lba[:c.N * c.n], np.tile(c._qmin, c.N) - q_free, atol=1e-10)
+    rng = np.random.default_rng(3)
+    slew = c.limits.slew_per_step_kpa
+    for _ in range(3):
+        z = np.zeros(c.nz)
+        z[:c.nzr] = rng.uniform(-1.0, 1.0, c.nzr) * np.tile(slew, c.nb)
+        fz, qz = cost_and_q(z)
+        quad = 0.5 * z @ H @ z + g @ z
+        assert abs((fz - f0) - quad) <= 1e-7 * max(1.0, abs(fz - f0))
+        np.testing.assert_allclose(A[:c.N * c.n] @ z, qz - q_free, atol=1e-10)
 
 
 def test_qp_failure_falls_back_to_the_shifted_plan_within_limits(arm, cache):
