@@ -209,17 +209,7 @@ class RealtimeNmpc:
         self._feedback = _Buffers(res_f.function, io)
         self._rollout = _Buffers(res_r.function, io)
 
-        hs, As = ca.Sparsity.dense(nz, nz), ca.Sparsity.dense(m, nz)
-        self._qp = ca.conic("rti_qp", "qpoases", {"h": hs, "a": As},
-                            {"printLevel": "none", "error_on_fail": False, "sparse": False,
-                             "nWSR": opt.qp_max_iterations})
-        qp_io = {"h": io["h"], "g": io["g"], "a": io["a"], "lba": io["lba"], "uba": io["uba"], "lbx": io["lbx"],
-                 "ubx": io["ubx"], "x": io["z"]}
-        self._qp_buf, self._qp_eval = self._qp.buffer()
-        for k in ("h", "g", "a", "lba", "uba", "lbx", "ubx"):
-            self._qp_buf.set_arg(self._qp.index_in(k), _flat(qp_io[k]))
-        self._qp_buf.set_res(self._qp.index_out("x"), _flat(qp_io["x"]))
-        self._qp_io = qp_io
+        self._make_qp()
         self.build = BuildInfo(res_m, time.perf_counter() - t0, {"condense": res_c, "feedback": res_f,
                                                                    "rollout": res_r})
         self._prepared = False
@@ -227,6 +217,22 @@ class RealtimeNmpc:
         self._u_prev: np.ndarray | None = None   # the command in force
         self._have_pred = False                  # io['XP'], io['AP'] hold the last solution's prediction
         self._x0: np.ndarray | None = None
+
+    def _make_qp(self, qp_options: dict | None = None) -> None:
+        """The dense qpOASES QP bound to the preallocated arrays (its own memory: hot starts);
+        qp_options: further casadi qpoases options (qpOASES's MPC-style settings saved < 5 % here)."""
+        io, nz, m = self._io, self.nz, self.m
+        hs, As = ca.Sparsity.dense(nz, nz), ca.Sparsity.dense(m, nz)
+        self._qp = ca.conic("rti_qp", "qpoases", {"h": hs, "a": As},
+                            {"printLevel": "none", "error_on_fail": False, "sparse": False,
+                             "nWSR": self.options.qp_max_iterations, **(qp_options or {})})
+        qp_io = {"h": io["h"], "g": io["g"], "a": io["a"], "lba": io["lba"], "uba": io["uba"], "lbx": io["lbx"],
+                 "ubx": io["ubx"], "x": io["z"]}
+        self._qp_buf, self._qp_eval = self._qp.buffer()
+        for k in ("h", "g", "a", "lba", "uba", "lbx", "ubx"):
+            self._qp_buf.set_arg(self._qp.index_in(k), _flat(qp_io[k]))
+        self._qp_buf.set_res(self._qp.index_out("x"), _flat(qp_io["x"]))
+        self._qp_io = qp_io
 
     # ------------------------------------------------------------------ the compiled functions
     def _functions(self) -> tuple[ca.Function, ca.Function, ca.Function, ca.Function]:
