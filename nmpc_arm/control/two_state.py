@@ -17,8 +17,6 @@ per joint as in the four-state MPC. Decision variables: the increments Δθ and 
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 
 from ..discretize import bilinear
@@ -26,9 +24,8 @@ from ..errors import ParameterError
 from ..params import ArmParams, JointParams
 from ..pneumatics import ArmPneumatics
 from ..signals import ControlStep, StateEstimate
-from .base import CommandLimits, check_estimate, check_goal
-from .linear_mpc import _SLACK_SCALE, ArmModelTerms, LinearMpcSettings, full_prediction, joint_state_blocks
-from .qp import DenseQpBatch, condense
+from .decoupled import DecoupledMpcBase, LinearMpcSettings, full_prediction, joint_state_blocks
+from .qp import condense
 from .weights import MpcWeights
 
 
@@ -43,7 +40,7 @@ def invert_stiffness_torque(joint: JointParams, torque_nm: np.ndarray) -> np.nda
     return np.cbrt(-0.5 * q + root) + np.cbrt(-0.5 * q - root)
 
 
-class TwoStateMpc:
+class TwoStateMpc(DecoupledMpcBase):
     """The two-state impedance-model MPC (Controller protocol); see the module docstring.
 
     settings: the four-state MPC's LinearMpcSettings (dt, horizon, linearisation, solver) are reused.
@@ -53,31 +50,16 @@ class TwoStateMpc:
 
     def __init__(self, params: ArmParams, weights: MpcWeights | None = None,
                  settings: LinearMpcSettings | None = None) -> None:
-        self.params = params
-        self.weights = weights or MpcWeights()
-        self.settings = settings or LinearMpcSettings()
-        self.dt_s = self.settings.dt_s
-        self.limits = CommandLimits.of(params, self.dt_s)
-        self._pn = ArmPneumatics(params)
-        self._terms = ArmModelTerms(params)
-        self._joints = params.actuated_joints()
-        for j in self._joints:
+        for j in params.actuated_joints():
             if j.k_stiff_nm_per_rad <= 0.0:
                 raise ParameterError("k_stiff_nm_per_rad", j.k_stiff_nm_per_rad,
                                      "> 0 (the impedance model needs a stiffness)", f"TwoStateMpc joint '{j.name}'")
-        self._idx = np.asarray(params.actuated_indices)
-        na, N = params.n_actuated, self.settings.horizon
-        self._na, self._N, self._nz, self._nc = na, N, N + 1, 3 * N
-        self._qp = DenseQpBatch(na, self._nz, self._nc, self.settings.solver, self.settings.solver_options)
+        super().__init__(params, weights, settings, inputs_per_step=1)
+        self._pn = ArmPneumatics(params)
+        na, N = self._na, self._N
         self._gsum = np.array([j.gamma0_nm_per_kpa + j.gamma1_nm_per_kpa for j in self._joints])
         self._gdiff = np.array([j.gamma1_nm_per_kpa - j.gamma0_nm_per_kpa for j in self._joints])
-        self._q_lo = np.array([j.q_min_rad for j in self._joints])[:, None]
-        self._q_hi = np.array([j.q_max_rad for j in self._joints])[:, None]
-        self._L = np.tril(np.ones((N, N)))
         self._Wdiag = np.tile([self.weights.v_weight, self.weights.q_weight], N)
-        self._K = np.full(na, np.nan)
-        self._H = np.zeros((na, self._nz, self._nz))
-        self._A = np.zeros((na, self._nc, self._nz))
         self._Gx = np.zeros((na, N, 2))
         self._Gt = np.zeros((na, N))      # coefficient of θ_prev
         self._Gg = np.zeros((na, N))      # coefficient of the goal
@@ -85,12 +67,7 @@ class TwoStateMpc:
         self._Phi = np.zeros((na, 2 * N, 2))
         self._Gam1 = np.zeros((na, 2 * N))
         self._GamL = np.zeros((na, 2 * N, N))
-        self._lin_k = np.full(na, np.nan)
-        self._last_goal: np.ndarray | None = None
         self._theta_prev: np.ndarray | None = None
-        self._u_prev: np.ndarray | None = None
-        self._plan: np.ndarray | None = None
-        self._plan_age = 0
 
     # ------------------------------------------------------------------ model / QP data
     def _build_joint(self, k: int, q_lin: float, inertia: float) -> None:
@@ -106,8 +83,6 @@ class TwoStateMpc:
         # Pressure-deviation and command-rate terms: 2 bladders × S (c θ_k + e)², 2 × du (c Δθ_k)².
         Lt = self._L
         Hu = M @ gam_l + 4.0 * w.p_weight * c * c * (Lt.T @ Lt) + 4.0 * w.du_weight * c * c * np.eye(N)
-        self._H[k, :N, :N] = 0.5 * (Hu + Hu.T)
-        self._H[k, -1, -1] = (2.0 * w.slack_weight + 1e-9) / _SLACK_SCALE**2
         e_q = np.tile([0.0, 1.0], N)
         ones = np.ones(N)
         self._Gx[k] = M @ phi
@@ -115,32 +90,12 @@ class TwoStateMpc:
         self._Gg[k] = -M @ e_q
         self._Ge[k] = 4.0 * w.p_weight * c * (Lt.T @ ones)
         self._Phi[k], self._Gam1[k], self._GamL[k] = phi, gam @ ones, gam_l
-        rows_q = gam_l[1::2]
-        self._A[k, :N, :N] = Lt
-        self._A[k, N:2 * N, :N], self._A[k, N:2 * N, -1] = rows_q, 1.0 / _SLACK_SCALE
-        self._A[k, 2 * N:, :N], self._A[k, 2 * N:, -1] = rows_q, -1.0 / _SLACK_SCALE
-        self._K[k], self._lin_k[k] = K, K
-        self._qp.set_matrices(k, self._H[k], self._A[k])
+        self._set_joint_qp(k, Hu, gam_l[1::2])
 
-    def _linearize(self, q_rad: np.ndarray, goal: np.ndarray) -> list[int]:
-        s = self.settings
-        if s.linearize_at == "goal":
-            if self._last_goal is not None and np.array_equal(goal, self._last_goal):
-                return []
-            q_ref = np.array(q_rad, float, copy=True)
-            q_ref[self._idx] = goal
-        else:
-            q_ref = np.asarray(q_rad, float)
-        self._last_goal = goal.copy()
-        inertia = self._terms.inertia_diag(q_ref)[self._idx]
-        rebuilt = []
-        for k, joint in enumerate(self._joints):
-            q_lin = float(q_ref[self._idx[k]])
-            ks = joint.stiffness_nm_per_rad(q_lin)
-            if np.isnan(self._lin_k[k]) or abs(ks - self._lin_k[k]) > s.relin_tol * self._lin_k[k]:
-                self._build_joint(k, q_lin, float(inertia[k]))
-                rebuilt.append(k)
-        return rebuilt
+    def _needs_rebuild(self, k: int, ks: float, inertia: float) -> bool:
+        """Only k_s counts here (relative change > relin_tol); the inertia is refreshed along with it."""
+        old_k = self._lin[k, 0]
+        return bool(np.isnan(old_k) or abs(ks - old_k) > self.settings.relin_tol * old_k)
 
     # ------------------------------------------------------------------ map θ <-> pressures
     def _theta_of_pressures(self, u_kpa: np.ndarray, tau_g: np.ndarray) -> np.ndarray:
@@ -173,24 +128,15 @@ class TwoStateMpc:
 
     # ------------------------------------------------------------------ protocol
     def reset(self, estimate: StateEstimate, u_prev_kpa: np.ndarray | None = None) -> None:
-        """Forget plans and hot starts; u_prev_kpa (2·na,) [kPa] is the command in force (default: the
-        measured pressures, clipped to the limits)."""
-        check_estimate(self.params, estimate)
-        prev = estimate.p_kpa if u_prev_kpa is None else u_prev_kpa
-        self._u_prev, _ = self.limits.enforce(np.asarray(prev, float), None)
+        """Forget plans, hot starts and the virtual angle in force; u_prev_kpa (2·na,) [kPa] is the command
+        in force (default: the measured pressures, clipped to the limits)."""
+        super().reset(estimate, u_prev_kpa)
         self._theta_prev = None
-        self._plan, self._plan_age = None, 0
-        self._qp.reset()
 
     def step(self, t_s: float, estimate: StateEstimate, goal_rad: np.ndarray) -> ControlStep:
         """One control step: commanded pressures (2·na,) [kPa] for goal_rad (na,) [rad]."""
-        t0 = time.perf_counter()
-        goal = check_goal(self.params, goal_rad)
-        check_estimate(self.params, estimate)
-        if self._u_prev is None:
-            self.reset(estimate)
+        t0, goal, rebuilt = self._begin_step(estimate, goal_rad)
         na, N = self._na, self._N
-        rebuilt = self._linearize(estimate.q_rad, goal)
         tau_full = (self._terms.gravity(estimate.q_rad) if self.settings.gravity_feedforward
                     else np.zeros(self.params.n_joints))
         tau_g = tau_full[self._idx]
@@ -199,42 +145,24 @@ class TwoStateMpc:
         th_prev = self._theta_prev
         x0 = joint_state_blocks(self.params, estimate)[:, :2]              # (na, 2) [q̇, q]
         e = (tau_g + self._gdiff * self.weights.p_target_kpa) / self._gsum  # pressure offset [kPa]
-        g = np.empty((na, self._nz))
-        g[:, :-1] = (np.einsum("jik,jk->ji", self._Gx, x0) + self._Gt * th_prev[:, None]
-                     + self._Gg * goal[:, None] + self._Ge * e[:, None])
-        g[:, -1] = self.weights.slack_l1 / _SLACK_SCALE
+        g = self._gradient(np.einsum("jik,jk->ji", self._Gx, x0) + self._Gt * th_prev[:, None]
+                           + self._Gg * goal[:, None] + self._Ge * e[:, None])
         xfree = np.einsum("jik,jk->ji", self._Phi, x0) + self._Gam1 * th_prev[:, None]
-        q_free = xfree[:, 1::2]
         t_lo, t_hi = self._theta_box(tau_g)
         t_lo, t_hi = np.minimum(t_lo, th_prev), np.maximum(t_hi, th_prev)  # keep Δθ = 0 feasible
-        big = np.full((na, N), np.inf)
-        lba = np.hstack([np.repeat((t_lo - th_prev)[:, None], N, 1), self._q_lo - q_free, -big])
-        uba = np.hstack([np.repeat((t_hi - th_prev)[:, None], N, 1), big, self._q_hi - q_free])
+        lba, uba = self._bounds(np.repeat((t_lo - th_prev)[:, None], N, 1),
+                                np.repeat((t_hi - th_prev)[:, None], N, 1), xfree[:, 1::2])
         # Slew: the map's largest slope dP0/dθ = (k0 + 3 k2 θ²)/(γ0 + γ1) over the angles in play.
         reach = np.maximum(np.abs(th_prev), np.abs(goal)) + 0.1
         slope = np.array([(j.k_stiff_nm_per_rad + 3 * j.k_stiff_quad_nm_per_rad3 * r * r) for j, r
                           in zip(self._joints, reach, strict=True)]) / self._gsum
         dmax = self.limits.slew_per_step_kpa.reshape(-1, 2).min(axis=1) / slope
-        lbx = np.hstack([-np.repeat(dmax[:, None], N, 1), np.zeros((na, 1))])
-        ubx = np.hstack([np.repeat(dmax[:, None], N, 1), np.full((na, 1), self.settings.slack_max_rad * _SLACK_SCALE)])
+        lbx, ubx = self._increment_box(np.repeat(dmax[:, None], N, 1))
         res = self._qp.solve(g, lba, uba, lbx, ubx)
         dth = np.nan_to_num(res.z[:, :-1])
         plan = th_prev[:, None] + dth @ self._L.T                          # (na, N) θ plan
-        ok = res.success
-        theta = plan[:, 0].copy()
-        status = "ok"
-        if not ok.all():
-            bad = np.flatnonzero(~ok)
-            src = "hold"
-            if self._plan is not None and self._plan_age + 1 < N:
-                theta[bad] = self._plan[bad, self._plan_age + 1]
-                src = "shifted plan"
-            else:
-                theta[bad] = th_prev[bad]
-            status = f"fallback: {src} for {[self._joints[b].name for b in bad]} (QP: {[res.status[b] for b in bad]})"
-            self._plan_age += 1
-        else:
-            self._plan, self._plan_age = plan, 0
+        first, status = self._choose_plan(res, plan[:, :, None], th_prev[:, None])
+        theta = first[:, 0]
         u_cmd, clipped = self.limits.enforce(self._pressures(theta, tau_full), self._u_prev)
         self._u_prev = u_cmd
         # The virtual angle now in force: that of the command actually sent (after any clipping).
@@ -247,11 +175,4 @@ class TwoStateMpc:
         for i in range(N):
             xj[:, i + 1, 2:] = self._pressures(plan[:, i], tau_full).reshape(-1, 2)
         x_pred = full_prediction(self.params, estimate, xj)
-        if clipped and status == "ok":
-            status = "ok (clipped to limits)"
-        return ControlStep(
-            u_kpa=u_cmd, x_pred=x_pred, status=status, solve_time_s=time.perf_counter() - t0,
-            iterations=int(res.iterations.sum()), fallback_used=not ok.all(),
-            info={"qp_time_s": res.solve_time_s, "relinearized": rebuilt, "theta_rad": theta.copy(),
-                  "slack_rad": res.z[:, -1] / _SLACK_SCALE, "qp_status": res.status},
-        )
+        return self._result(t0, u_cmd, clipped, x_pred, status, res, rebuilt, theta_rad=theta.copy())
