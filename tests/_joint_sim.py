@@ -3,6 +3,7 @@
 I q̈ = pneumatics.joint_torque(q, q̇, P0, P1) − m g (L/2) sin q,  Ṗ = pneumatics.pressure_rate(P, Pd);
 I and m g L/2 are computed here from the grub's stated rod (0.25 kg, 0.35 m, radius 0.06 m), not from
 Pinocchio. Fixed-step RK4 at 1.2 kHz, commands held between the controller's 300 Hz ticks.
+Also the setup the decoupled-MPC tests share: the paper's step series and an estimate builder.
 """
 
 from __future__ import annotations
@@ -18,6 +19,15 @@ from nmpc_arm.signals import StateEstimate
 MASS_KG, LENGTH_M, RADIUS_M = 0.25, 0.35, 0.06
 INERTIA_KGM2 = MASS_KG * (3 * RADIUS_M**2 + LENGTH_M**2) / 12 + MASS_KG * (LENGTH_M / 2) ** 2
 SUBSTEPS = 4  # 4 × 300 Hz = 1.2 kHz
+PAPER_STEPS_RAD = [math.radians(a) for a in (30, 60, 30, 0, -30, -60, -30, 0)]  # the paper's step series
+T_EACH_S = 2.5  # [s] per step
+
+
+def estimate_at(params, q, v=None, p=None) -> StateEstimate:
+    """StateEstimate at t = 0 with q (n,) [rad]; v (n,) [rad/s] default 0, p (2·na,) [kPa] default 50."""
+    n, na = params.n_joints, params.n_actuated
+    return StateEstimate(0.0, np.asarray(q, float), np.zeros(n) if v is None else np.asarray(v, float),
+                         np.full(2 * na, 50.0) if p is None else np.asarray(p, float))
 
 
 def _f(joint: JointParams, x: np.ndarray, pd: np.ndarray) -> np.ndarray:

@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 import pytest
-from _joint_sim import simulate, step_figures
+from _joint_sim import PAPER_STEPS_RAD, T_EACH_S, estimate_at, simulate, step_figures
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -16,16 +16,6 @@ from nmpc_arm.control.linear_mpc import DecoupledLinearMpc, LinearMpcSettings
 from nmpc_arm.control.qp import DenseQpBatch, condense
 from nmpc_arm.errors import GoalOutOfLimitsError, ParameterError
 from nmpc_arm.params import grub, king_louie_arm
-from nmpc_arm.signals import StateEstimate
-
-PAPER_STEPS_RAD = [math.radians(a) for a in (30, 60, 30, 0, -30, -60, -30, 0)]
-T_EACH_S = 2.5
-
-
-def _estimate(params, q, v=None, p=None):
-    n, na = params.n_joints, params.n_actuated
-    return StateEstimate(0.0, np.asarray(q, float), np.zeros(n) if v is None else np.asarray(v, float),
-                         np.full(2 * na, 50.0) if p is None else np.asarray(p, float))
 
 
 def _assert_limits(us, params, dt_s, u_start):
@@ -85,7 +75,7 @@ def test_prediction_is_the_discretised_model():
     params = grub()
     ctrl = DecoupledLinearMpc(params)
     goal = math.radians(40)
-    est = _estimate(params, [0.2], [0.3], [60.0, 45.0])
+    est = estimate_at(params, [0.2], [0.3], [60.0, 45.0])
     s = ctrl.step(0.0, est, np.array([goal]))
     j = params.joints[0]
     inertia = ctrl._terms.inertia_diag(np.array([goal]))[0]
@@ -103,7 +93,7 @@ def _one_qp_instance():
     q = np.zeros(params.n_joints)
     q[ctrl._idx] = [0.3, -0.2, 0.5, 0.8, -0.4]
     goal = np.array([1.2, 0.9, -0.6, 1.5, 0.6])  # far: slew bounds and limits active
-    est = _estimate(params, q, np.linspace(-0.5, 0.5, params.n_joints), np.linspace(20, 90, 10))
+    est = estimate_at(params, q, np.linspace(-0.5, 0.5, params.n_joints), np.linspace(20, 90, 10))
     return params, ctrl, est, goal
 
 
@@ -155,12 +145,12 @@ def test_warm_start_does_not_change_the_solution(grub_run):
     params = grub()
     warm = DecoupledLinearMpc(params)
     goal = np.array([math.radians(45)])
-    est = _estimate(params, [0.0])
+    est = estimate_at(params, [0.0])
     warm.reset(est)
     for _ in range(30):  # build up a working set
         warm.step(0.0, est, goal)
     u_prev = warm._u_prev.copy()
-    probe = _estimate(params, [0.3], [0.4], [70.0, 30.0])
+    probe = estimate_at(params, [0.3], [0.4], [70.0, 30.0])
     s_warm = warm.step(0.0, probe, goal)
     cold = DecoupledLinearMpc(params)
     cold.reset(probe, u_prev)
@@ -173,7 +163,7 @@ def test_goal_outside_limits_raises():
     params = grub()
     ctrl = DecoupledLinearMpc(params)
     with pytest.raises(GoalOutOfLimitsError) as info:
-        ctrl.step(0.0, _estimate(params, [0.0]), np.array([math.radians(85)]))
+        ctrl.step(0.0, estimate_at(params, [0.0]), np.array([math.radians(85)]))
     assert info.value.joint == "grub" and info.value.limits_rad[1] == pytest.approx(math.radians(80))
 
 
@@ -187,7 +177,7 @@ def test_bad_settings_raise():
 def test_solver_failure_falls_back_to_shifted_plan_then_hold():
     params = grub()
     ctrl = DecoupledLinearMpc(params)
-    est, goal = _estimate(params, [0.0]), np.array([math.radians(30)])
+    est, goal = estimate_at(params, [0.0]), np.array([math.radians(30)])
     ctrl.reset(est)
     plan_next = ctrl.step(0.0, est, goal).u_kpa  # the command in force for the next step's slew box
     real = ctrl._qp.solve
@@ -237,8 +227,8 @@ def test_random_states_give_finite_in_limit_commands(data):
     idx = list(params.actuated_indices)
     goal = lo[idx] + (hi[idx] - lo[idx]) * (np.array(data.draw(st.lists(fl, min_size=na, max_size=na))) + 1) / 2
     u_prev = np.clip(p + 5.0, 0.0, 117.2)
-    ctrl.reset(_estimate(params, q, v, np.clip(p, 0, None)), u_prev)
-    s = ctrl.step(0.0, _estimate(params, q, v, np.clip(p, 0, None)), goal)
+    ctrl.reset(estimate_at(params, q, v, np.clip(p, 0, None)), u_prev)
+    s = ctrl.step(0.0, estimate_at(params, q, v, np.clip(p, 0, None)), goal)
     lim = CommandLimits.of(params, ctrl.dt_s)
     assert np.all(np.isfinite(s.u_kpa)) and np.all(np.isfinite(s.x_pred))
     assert np.all(s.u_kpa >= lim.p_min_kpa - 1e-9) and np.all(s.u_kpa <= lim.p_max_kpa + 1e-9)

@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 import pytest
-from _joint_sim import simulate, step_figures
+from _joint_sim import PAPER_STEPS_RAD, T_EACH_S, estimate_at, simulate, step_figures
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -17,16 +17,6 @@ from nmpc_arm.control.two_state import TwoStateMpc, invert_stiffness_torque
 from nmpc_arm.errors import GoalOutOfLimitsError
 from nmpc_arm.params import grub, king_louie_arm
 from nmpc_arm.pneumatics import ArmPneumatics
-from nmpc_arm.signals import StateEstimate
-
-PAPER_STEPS_RAD = [math.radians(a) for a in (30, 60, 30, 0, -30, -60, -30, 0)]
-T_EACH_S = 2.5
-
-
-def _estimate(params, q, v=None, p=None):
-    n, na = params.n_joints, params.n_actuated
-    return StateEstimate(0.0, np.asarray(q, float), np.zeros(n) if v is None else np.asarray(v, float),
-                         np.full(2 * na, 50.0) if p is None else np.asarray(p, float))
 
 
 def test_protocol_and_names():
@@ -43,7 +33,7 @@ def test_stiffness_inversion_is_exact():
 def test_commands_are_the_static_map_of_the_virtual_angle():
     params = grub()
     ctrl = TwoStateMpc(params)
-    s = ctrl.step(0.0, _estimate(params, [0.1]), np.array([0.4]))
+    s = ctrl.step(0.0, estimate_at(params, [0.1]), np.array([0.4]))
     tau_g = ctrl._terms.gravity(np.array([0.1]))
     expected = ArmPneumatics(params).static_pressures(np.array([s.info["theta_rad"][0]]), tau_g, 50.0)
     np.testing.assert_allclose(s.u_kpa, expected, atol=1e-9)  # within the slew box from 50 kPa here
@@ -81,7 +71,8 @@ def test_four_state_overshoots_less_when_pressure_lag_matters():
 def test_goal_outside_limits_raises():
     params = king_louie_arm()
     with pytest.raises(GoalOutOfLimitsError) as info:
-        TwoStateMpc(params).step(0.0, _estimate(params, np.zeros(6)), np.array([0.0, 0.0, 0.0, math.radians(130), 0.0]))
+        goal = np.array([0.0, 0.0, 0.0, math.radians(130), 0.0])
+        TwoStateMpc(params).step(0.0, estimate_at(params, np.zeros(6)), goal)
     assert info.value.joint == "elbow"
 
 
@@ -101,8 +92,8 @@ def test_random_states_give_finite_in_limit_commands(data):
     idx = list(params.actuated_indices)
     goal = lo[idx] + (hi[idx] - lo[idx]) * (np.array(data.draw(st.lists(fl, min_size=na, max_size=na))) + 1) / 2
     u_prev = np.clip(p + 5.0, 0.0, 117.2)
-    _ARM_CTRL.reset(_estimate(params, q, v, p), u_prev)
-    s = _ARM_CTRL.step(0.0, _estimate(params, q, v, p), goal)
+    _ARM_CTRL.reset(estimate_at(params, q, v, p), u_prev)
+    s = _ARM_CTRL.step(0.0, estimate_at(params, q, v, p), goal)
     lim = CommandLimits.of(params, _ARM_CTRL.dt_s)
     assert np.all(np.isfinite(s.u_kpa)) and np.all(np.isfinite(s.x_pred))
     assert np.all(s.u_kpa >= lim.p_min_kpa - 1e-9) and np.all(s.u_kpa <= lim.p_max_kpa + 1e-9)
