@@ -198,7 +198,7 @@ class RealtimeNmpc:
         self._io = io = {
             "XB": _f(nx, N + 1), "AB": _f(n, N + 1), "K": _f(n, nx * (N + 1)), "AL": _f(n, N + 1),
             "Y": _f(2 * n, ny * N), "u_prev": _f(nu), "h": _f(nz, nz), "a": _f(m, nz),
-            "Zw": _f(*condense_fn.size_out("Zw")), "goal": _f(self.na), "z": _f(nz), "x0": _f(nx),
+            "ZwT": _f(*condense_fn.size_out("ZwT")), "goal": _f(self.na), "z": _f(nz), "x0": _f(nx),
             "XP": _f(nx, N + 1), "AP": _f(n, N + 1), "UP": _f(nu, N),
             "g": _f(nz), "lba": _f(m), "uba": _f(m),
             "lbx": np.concatenate([np.tile(-self.limits.slew_per_step_kpa, self.nb), np.zeros(2 * n)]),
@@ -237,7 +237,7 @@ class RealtimeNmpc:
     # ------------------------------------------------------------------ the compiled functions
     def _functions(self) -> tuple[ca.Function, ca.Function, ca.Function, ca.Function]:
         """model: (XB (nx, N+1), AB (n, N+1)) -> (K (n, nx·(N+1)), AL (n, N+1), Y (2n, ny·N));
-        condense: Y -> (h (nz, nz), a (m, nz), Zw = W^½ S (N·nk, nzr)); feedback: (Y, u_prev, Zw, x0, goal)
+        condense: Y -> (h (nz, nz), a (m, nz), ZwT = (W^½ S)ᵀ (nzr, N·nk)); feedback: (Y, u_prev, ZwT, x0, goal)
         -> (g, lba, uba); rollout: (Y, K, AL, u_prev, z, x0) -> (XP (nx, N+1), AP (n, N+1), UP (nu, N));
         ny = nx + nu + 1; Y_k = the q, v rows of
         x_{k+1} = Y_k [x_k; u_k; 1] (the pressure rows are constant)."""
@@ -286,41 +286,43 @@ class RealtimeNmpc:
         Y = ca.MX.sym("Y", 2 * n, ny * N)
         u_prev = ca.MX.sym("u_prev", nu)
         sp = ca.sparsify
-        # S_k = the q, v rows of x_k's sensitivity to the rates r (2n, nzr); the sparsity tracks causality.
-        # The response to x0 and the constants (the free response) is formed in the feedback call.
-        S = [ca.MX(2 * n, nzr)]
+        # S_kᵀ (nzr, 2n): the q, v rows of x_k's sensitivity to the rates r, kept transposed so the long
+        # dimension (rates) is the inner loop of casadi's products; the sparsity tracks causality. The
+        # response to x0 and the constants (the free response) is formed in the feedback call.
+        YT = Y.T                                                     # rows k·ny.. = Y_kᵀ
+        ST = [ca.MX(nzr, 2 * n)]
         for k in range(N):
-            Yk = Y[:, k * ny:(k + 1) * ny]
-            S.append(ca.mtimes(Yk[:, :2 * n], S[k]) + ca.mtimes(Yk[:, 2 * n:nx], sp(ca.DM(ZpR[k])))
-                     + ca.mtimes(Yk[:, nx:nx + nu], sp(ca.DM(blk[k]))))
+            YkT = YT[k * ny:(k + 1) * ny, :]
+            ST.append(ca.mtimes(ST[k], YkT[:2 * n, :]) + ca.mtimes(sp(ca.DM(ZpR[k].T)), YkT[2 * n:nx, :])
+                      + ca.mtimes(sp(ca.DM(blk[k].T)), YkT[nx:nx + nu, :]))
         wrow = np.concatenate([np.where(np.isin(np.arange(n), self._act), wq, 0.0), np.full(n, wv)])
         keep = np.flatnonzero(wrow > 0)
         nk = len(keep)
         Wsel = np.zeros((nk, 2 * n))
         Wsel[np.arange(nk), keep] = np.sqrt(wrow[keep])
-        Zw = ca.vertcat(*[ca.mtimes(sp(ca.DM(Wsel)), S[k]) for k in range(1, N + 1)])   # W^½ S, (N·nk, nzr)
+        ZwT = ca.horzcat(*[ca.mtimes(ST[k], sp(ca.DM(Wsel.T))) for k in range(1, N + 1)])   # (W^½ S)ᵀ (nzr, N·nk)
         # H = 2 SᵀWS by block columns: block b's rates act from step start_b on, so only the rows of later
         # stages enter, and only the upper block triangle is multiplied.
         starts = np.concatenate([[0], np.cumsum(self._block_len)[:-1]]).astype(int)
         cols, diag = [], []
         for b in range(nb):
-            rows = list(range(starts[b] * nk, N * nk))   # stages k >= start_b + 1
-            hb = 2.0 * ca.mtimes(Zw[rows, :(b + 1) * nu].T, Zw[rows, b * nu:(b + 1) * nu])
+            c0 = int(starts[b]) * nk                          # stages k >= start_b + 1
+            hb = 2.0 * ca.mtimes(ZwT[:(b + 1) * nu, c0:], ZwT[b * nu:(b + 1) * nu, c0:].T)
             cols.append(ca.vertcat(hb, ca.MX((nb - b - 1) * nu, nu)))
             diag.append(hb[b * nu:, :])
         H_up = ca.horzcat(*cols)
         reg = np.diag(2.0 * w.du_weight * np.repeat(self._block_len, nu))
-        H_r = H_up + H_up.T - ca.diagcat(*diag) + ca.DM(Hp + reg)
-        Hs = ca.diagcat(H_r, ca.DM(np.diag(np.full(2 * n, 2.0 * w.slack_weight))))
-        slack_rows = ca.DM(np.tile(np.hstack([-np.eye(n), np.eye(n)]), (N, 1)))
+        H_r = H_up + H_up.T - ca.diagcat(*diag) + sp(ca.DM(Hp + reg))
+        Hs = ca.diagcat(H_r, sp(ca.DM(np.diag(np.full(2 * n, 2.0 * w.slack_weight)))))
+        slack_rows = sp(ca.DM(np.tile(np.hstack([-np.eye(n), np.eye(n)]), (N, 1))))
         p_rows = np.vstack([blk[k] for k in self._block_ends])
-        A = ca.vertcat(ca.horzcat(ca.vertcat(*[S[k][:n, :] for k in range(1, N + 1)]), slack_rows),
-                       ca.horzcat(ca.DM(p_rows), ca.DM.zeros(nb * nu, 2 * n)))
-        condense = ca.Function("rti_condense", [Y], [ca.densify(e) for e in (Hs, A, Zw)], ["Y"], ["h", "a", "Zw"])
+        A = ca.vertcat(ca.horzcat(ca.horzcat(*[ST[k][:, :n] for k in range(1, N + 1)]).T, slack_rows),
+                       ca.horzcat(sp(ca.DM(p_rows)), ca.MX(nb * nu, 2 * n)))
+        condense = ca.Function("rti_condense", [Y], [ca.densify(e) for e in (Hs, A, ZwT)], ["Y"], ["h", "a", "ZwT"])
 
         # feedback: free response (r = 0) from x0, gradient and bounds
         x0, goal = ca.MX.sym("x0", nx), ca.MX.sym("goal", na)
-        Zwin = ca.MX.sym("Zw", N * nk, nzr)
+        ZwT_in = ca.MX.sym("ZwT", nzr, N * nk)
         xf, err, qf = x0, [], []
         ref = ca.vertcat(ca.MX(n, 1), ca.MX(n, 1))
         ref[self._act.tolist()] = goal
@@ -329,13 +331,13 @@ class RealtimeNmpc:
             xf = ca.vertcat(ca.mtimes(Yk, ca.vertcat(xf, u_prev, 1)), ca.DM(D) * xf[2 * n:] + ca.DM(G) * u_prev)
             err.append(ca.mtimes(ca.DM(Wsel), xf[:2 * n] - ref))
             qf.append(xf[:n])
-        g = ca.vertcat(2.0 * ca.mtimes(Zwin.T, ca.vertcat(*err)) + ca.mtimes(ca.DM(Gxp), x0)
+        g = ca.vertcat(2.0 * ca.mtimes(ZwT_in, ca.vertcat(*err)) + ca.mtimes(ca.DM(Gxp), x0)
                        + ca.mtimes(ca.DM(Gup), u_prev) + ca.DM(gp0), ca.DM(np.full(2 * n, w.slack_l1)))
         qf = ca.vertcat(*qf)
         lba = ca.vertcat(ca.DM(np.tile(self._qmin, N)) - qf, ca.repmat(ca.DM(self.limits.p_min_kpa) - u_prev, nb))
         uba = ca.vertcat(ca.DM(np.tile(self._qmax, N)) - qf, ca.repmat(ca.DM(self.limits.p_max_kpa) - u_prev, nb))
-        fb = ca.Function("rti_feedback", [Y, u_prev, Zwin, x0, goal], [g, lba, uba],
-                         ["Y", "u_prev", "Zw", "x0", "goal"], ["g", "lba", "uba"])
+        fb = ca.Function("rti_feedback", [Y, u_prev, ZwT_in, x0, goal], [g, lba, uba],
+                         ["Y", "u_prev", "ZwT", "x0", "goal"], ["g", "lba", "uba"])
 
         # rollout of the linearised prediction for a QP solution z from x0
         K, AL = ca.MX.sym("K", n, nx * (N + 1)), ca.MX.sym("AL", n, N + 1)
