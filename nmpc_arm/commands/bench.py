@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import dataclasses
 
+from . import finish_experiment
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     from ..cli import add_common
@@ -22,9 +24,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from ..errors import ParameterError
     from ..experiments.bench import BenchConfig, run_bench
-    from ..experiments.report import markdown_table
     from ..experiments.setup import resolve_run
-    from ..results import write_results
 
     if not args.duration > 0:
         raise ParameterError("duration", args.duration, "> 0 s", "nmpc-arm bench")
@@ -32,12 +32,16 @@ def run(args: argparse.Namespace) -> int:
     config = dataclasses.replace(BenchConfig(), duration_s=args.duration,
                                  controllers=tuple(args.controller) if args.controller else None)
     payload = run_bench(config, true_params, model, args.seed)
-    payload["model"] = desc
+    return finish_experiment(args, payload, desc, _bench_table)
+
+
+def _bench_table(payload: dict) -> str:
+    """Per-controller solve-time table and the plant's real-time factor, as printed."""
+    from ..experiments.report import markdown_table
+
     rows = [[name, s["mean_ms"], s["median_ms"], s["p99_ms"], s["max_ms"], s["steps"], s["fallback_steps"],
              ", ".join(f"{k} {v:.3f}" for k, v in s["info_mean_ms"].items()) or "–"]
             for name, s in payload["controllers"].items()]
-    print(markdown_table(["controller", "mean [ms]", "median [ms]", "p99 [ms]", "max [ms]", "steps", "fallbacks",
-                          "info timings, mean [ms]"], rows))
-    print(f"\nplant real-time factor: {payload['plant_realtime_factor']:.1f}× ({payload['scenario']})")
-    write_results(args.json, payload, args.params, args.seed)
-    return 0
+    table = markdown_table(["controller", "mean [ms]", "median [ms]", "p99 [ms]", "max [ms]", "steps", "fallbacks",
+                            "info timings, mean [ms]"], rows)
+    return f"{table}\n\nplant real-time factor: {payload['plant_realtime_factor']:.1f}× ({payload['scenario']})"

@@ -3,20 +3,15 @@
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import time
+
+from . import add_experiment_parser, experiment_config
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from ..cli import add_common
-    from ..experiments.setup import add_experiment_args
-
-    p = sub.add_parser("compare", help="decoupled vs coupled MPC on every experiment, one table")
-    add_common(p)
-    add_experiment_args(p)
+    p = add_experiment_parser(sub, "compare", "decoupled vs coupled MPC on every experiment, one table", run)
     p.add_argument("--decoupled", default="four-state", help="decoupled controller [%(default)s]")
     p.add_argument("--coupled", default="nmpc-rti", help="coupled controller [%(default)s]")
-    p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -30,9 +25,7 @@ def run(args: argparse.Namespace) -> int:
             raise ParameterError(key, getattr(args, key), f"one of {CONTROLLER_NAMES}", "nmpc-arm compare")
     start = time.perf_counter()
     true_params, model, desc = resolve_run(args)
-    config = (CompareConfig.full(args.decoupled, args.coupled) if args.full
-              else CompareConfig(decoupled=args.decoupled, coupled=args.coupled))
-    config = dataclasses.replace(config, oracle=args.oracle)
+    config = experiment_config(args, CompareConfig, args.decoupled, args.coupled)
     payload, table = run_compare(config, true_params, model, args.seed, args.out)
     payload["model"] = desc
     payload["wall_time_s"] = time.perf_counter() - start

@@ -3,36 +3,24 @@
 from __future__ import annotations
 
 import argparse
-import dataclasses
-from pathlib import Path
+
+from . import add_experiment_parser, experiment_config, finish_experiment
 
 DEFAULT = ("four-state", "nmpc-rti")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from ..cli import add_common
-    from ..experiments.setup import add_experiment_args
-
-    p = sub.add_parser("multi-step", help="arm: all actuated joints stepped at once, per-joint figures (Fig. 9)")
-    add_common(p)
-    add_experiment_args(p, DEFAULT)
-    p.set_defaults(func=run)
+    add_experiment_parser(sub, "multi-step", "arm: all actuated joints stepped at once, per-joint figures (Fig. 9)",
+                          run, DEFAULT)
 
 
 def run(args: argparse.Namespace) -> int:
     from ..experiments import plots, report
     from ..experiments.multi_step import MultiStepConfig, run_multi_step
     from ..experiments.setup import resolve_run
-    from ..results import write_results
 
     true_params, model, desc = resolve_run(args)
-    names = tuple(args.controller or DEFAULT)
-    config = MultiStepConfig.full(names) if args.full else MultiStepConfig(controllers=names)
-    config = dataclasses.replace(config, oracle=args.oracle)
+    config = experiment_config(args, MultiStepConfig, tuple(args.controller or DEFAULT))
     payload, logs = run_multi_step(config, true_params, model, args.seed)
-    payload["model"] = desc
-    print(report.multi_step_table(payload))
-    if args.out:
-        plots.plot_multi_step(logs, Path(args.out) / "multi_step.png")
-    write_results(args.json, payload, args.params, args.seed)
-    return 0
+    return finish_experiment(args, payload, desc, report.multi_step_table,
+                             lambda out: plots.plot_multi_step(logs, out / "multi_step.png"))

@@ -3,19 +3,14 @@
 from __future__ import annotations
 
 import argparse
-import dataclasses
-from pathlib import Path
+
+from . import add_experiment_parser, experiment_config, finish_experiment
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from ..cli import add_common
-    from ..experiments.setup import add_experiment_args
-
-    p = sub.add_parser("repeatability", help="arm: ISO 9283 pose repeatability RP and accuracy per pose")
-    add_common(p)
-    add_experiment_args(p, ("four-state",), several=False)
+    p = add_experiment_parser(sub, "repeatability", "arm: ISO 9283 pose repeatability RP and accuracy per pose",
+                              run, ("four-state",), several=False)
     p.add_argument("--trials", type=int, default=None, help="trials per pose (default 3, --full 10)")
-    p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -23,19 +18,13 @@ def run(args: argparse.Namespace) -> int:
     from ..experiments import plots, report
     from ..experiments.repeatability import RepeatabilityConfig, run_repeatability
     from ..experiments.setup import resolve_run
-    from ..results import write_results
 
     true_params, model, desc = resolve_run(args)
-    config = RepeatabilityConfig.full(args.controller) if args.full else RepeatabilityConfig(args.controller)
-    config = dataclasses.replace(config, oracle=args.oracle)
-    if args.trials is not None:
-        if args.trials < 2:
-            raise ParameterError("trials", args.trials, ">= 2 (RP needs a sample std)", "repeatability")
-        config = dataclasses.replace(config, trials=args.trials)
+    if args.trials is not None and args.trials < 2:
+        raise ParameterError("trials", args.trials, ">= 2 (RP needs a sample std)", "repeatability")
+    changes = {} if args.trials is None else {"trials": args.trials}
+    config = experiment_config(args, RepeatabilityConfig, args.controller, **changes)
     payload, _ = run_repeatability(config, true_params, model, args.seed)
-    payload["model"] = desc
-    print(report.repeatability_table([payload]))
-    if args.out:
-        plots.plot_repeatability({config.controller: payload}, Path(args.out) / "repeatability.png")
-    write_results(args.json, payload, args.params, args.seed)
-    return 0
+    return finish_experiment(args, payload, desc, lambda pl: report.repeatability_table([pl]),
+                             lambda out: plots.plot_repeatability({config.controller: payload},
+                                                                  out / "repeatability.png"))

@@ -3,36 +3,24 @@
 from __future__ import annotations
 
 import argparse
-import dataclasses
-from pathlib import Path
+
+from . import add_experiment_parser, experiment_config, finish_experiment
 
 DEFAULT = ("two-state", "four-state", "nmpc")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from ..cli import add_common
-    from ..experiments.setup import add_experiment_args
-
-    p = sub.add_parser("step-series", help="grub 30° step series: rise, settling, overshoot (Table 1)")
-    add_common(p, params_default="grub")
-    add_experiment_args(p, DEFAULT)
-    p.set_defaults(func=run)
+    add_experiment_parser(sub, "step-series", "grub 30° step series: rise, settling, overshoot (Table 1)", run,
+                          DEFAULT, params_default="grub")
 
 
 def run(args: argparse.Namespace) -> int:
     from ..experiments import plots, report
     from ..experiments.setup import resolve_run
     from ..experiments.step_series import StepSeriesConfig, run_step_series
-    from ..results import write_results
 
     true_params, model, desc = resolve_run(args)
-    names = tuple(args.controller or DEFAULT)
-    config = StepSeriesConfig.full(names) if args.full else StepSeriesConfig(controllers=names)
-    config = dataclasses.replace(config, oracle=args.oracle)
+    config = experiment_config(args, StepSeriesConfig, tuple(args.controller or DEFAULT))
     payload, logs = run_step_series(config, true_params, model, args.seed)
-    payload["model"] = desc
-    print(report.step_series_table(payload))
-    if args.out:
-        plots.plot_step_series(logs, Path(args.out) / "step_series.png")
-    write_results(args.json, payload, args.params, args.seed)
-    return 0
+    return finish_experiment(args, payload, desc, report.step_series_table,
+                             lambda out: plots.plot_step_series(logs, out / "step_series.png"))
