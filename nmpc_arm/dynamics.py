@@ -154,9 +154,7 @@ def _motion_matrix_to_child(R, p):
 def casadi_rnea(model, name: str = "rnea") -> ca.Function:
     """Recursive Newton–Euler inverse dynamics as a CasADi SX Function (q, v, a) -> tau, each (nv,),
     matching pinocchio.rnea (gravity, armature) for a chain/tree of 1-DoF revolute joints."""
-    ch = _Chain(model)
-    q, v, a = ca.SX.sym("q", ch.n), ca.SX.sym("v", ch.n), ca.SX.sym("a", ch.n)
-    return ca.Function(name, [q, v, a], [_rnea_expr(ch, q, v, a)], ["q", "v", "a"], ["tau"])
+    return _chain_function(model, name, _rnea_expr, ("q", "v", "a"), "tau")
 
 
 def _rnea_expr(ch: _Chain, q, v, a):
@@ -199,9 +197,14 @@ def _rnea_expr(ch: _Chain, q, v, a):
 def casadi_aba(model, name: str = "aba") -> ca.Function:
     """Articulated-body forward dynamics as a CasADi SX Function (q, v, tau) -> qdd, each (nv,),
     matching pinocchio.aba (gravity, armature) for a chain/tree of 1-DoF revolute joints."""
+    return _chain_function(model, name, _aba_expr, ("q", "v", "tau"), "qdd")
+
+
+def _chain_function(model, name: str, expr, inputs: tuple[str, ...], output: str) -> ca.Function:
+    """CasADi SX Function `name`: inputs (each (nv,) symbols, named) -> output = expr(_Chain(model), *inputs)."""
     ch = _Chain(model)
-    q, v, tau = ca.SX.sym("q", ch.n), ca.SX.sym("v", ch.n), ca.SX.sym("tau", ch.n)
-    return ca.Function(name, [q, v, tau], [_aba_expr(ch, q, v, tau)], ["q", "v", "tau"], ["qdd"])
+    syms = [ca.SX.sym(s, ch.n) for s in inputs]
+    return ca.Function(name, syms, [expr(ch, *syms)], list(inputs), [output])
 
 
 def _aba_expr(ch: _Chain, q, v, tau):
