@@ -94,7 +94,7 @@ def test_without_a_compiler_the_interpreter_gives_the_same_commands(arm, cache, 
     if codegen.find_compiler() is None:
         pytest.skip("no C compiler for the compiled reference")
     compiled = RealtimeNmpc(arm, options=RtiOptions(cache_dir=cache))
-    assert compiled.build.extra["condense"].path is not None
+    assert all(r.path is not None for r in (compiled.build.stage, *compiled.build.extra.values()))
     monkeypatch.setattr(codegen, "find_compiler", lambda: None)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -103,7 +103,6 @@ def test_without_a_compiler_the_interpreter_gives_the_same_commands(arm, cache, 
     texts = [str(w.message) for w in caught if issubclass(w.category, RuntimeWarning)]
     assert len(results) == 4 and sum("no C compiler" in t for t in texts) == len(results)
     assert all(r.path is None and not r.compiled_now and not r.cached for r in results)
-    compiled = RealtimeNmpc(arm, options=RtiOptions(cache_dir=cache))
     est = _rest_estimate(arm)
     for c in (interp, compiled):
         c.reset(est, est.p_kpa)
