@@ -114,6 +114,22 @@ def test_without_a_compiler_the_interpreter_gives_the_same_commands(arm, cache, 
         np.testing.assert_allclose(a.x_pred, b.x_pred, atol=1e-9)
 
 
+def test_feedback_rejects_bad_states_and_an_unprepared_controller(arm, cache):
+    from nmpc_arm.errors import NmpcArmError, NonFiniteError, ShapeError
+
+    c = RealtimeNmpc(arm, options=RtiOptions(cache_dir=cache))
+    est = _rest_estimate(arm)
+    with pytest.raises(NmpcArmError, match="reset"):
+        c.feedback(est.state_vector(), GOAL_RAD)
+    c.reset(est)
+    with pytest.raises(ShapeError):
+        c.feedback(est.state_vector()[:-1], GOAL_RAD)
+    bad = est.state_vector()
+    bad[3] = np.nan
+    with pytest.raises(NonFiniteError):
+        c.feedback(bad, GOAL_RAD)
+
+
 def test_goal_outside_limits_raises(arm, first_build):
     est = _rest_estimate(arm)
     first_build.reset(est)

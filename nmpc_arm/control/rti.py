@@ -40,7 +40,7 @@ import casadi as ca
 import numpy as np
 
 from ..codegen import OPT_LEVELS, CompileResult, compile_function
-from ..errors import ParameterError
+from ..errors import NmpcArmError, NonFiniteError, ParameterError, ShapeError
 from ..params import ArmParams
 from ..pneumatics import ArmPneumatics
 from ..signals import ControlStep, StateEstimate
@@ -375,11 +375,10 @@ class RealtimeNmpc:
     def step(self, t_s: float, estimate: StateEstimate, goal_rad: np.ndarray) -> ControlStep:
         """Feedback (solve the prepared QP for this estimate and goal), then prepare the next step."""
         t0 = time.perf_counter()
-        goal = check_goal(self.params, goal_rad)
         check_estimate(self.params, estimate)
         if not self._prepared:
             self.reset(estimate)
-        out = self.feedback(estimate.state_vector(), goal)
+        out = self.feedback(estimate.state_vector(), goal_rad)   # checks the goal
         t1 = time.perf_counter()
         prep = self.prepare()
         t2 = time.perf_counter()
@@ -403,12 +402,20 @@ class RealtimeNmpc:
 
     # ------------------------------------------------------------------ the two phases
     def feedback(self, x0: np.ndarray, goal_rad: np.ndarray) -> ControlStep:
-        """Feedback phase: the command for the measured state x0 (nx,) and goal (na,) from the prepared
-        QP, then the rollout of its predicted trajectory. info: latency_s (x0 in → command out), qp_s,
-        qp_iterations (qpOASES working-set changes), enforce_changed, slack_max_rad."""
+        """Feedback phase: the command for the measured state x0 (nx,) and goal (na,) [rad] (checked
+        against the joint limits) from the prepared QP, then the rollout of its predicted trajectory.
+        info: latency_s (x0 in → command out), qp_s, qp_iterations (qpOASES working-set changes),
+        enforce_changed, slack_max_rad."""
         t0 = time.perf_counter()
+        if not self._prepared:
+            raise NmpcArmError("RealtimeNmpc.feedback() before reset(): no prepared QP")
         io = self._io
         x0 = np.asarray(x0, dtype=float).reshape(-1)
+        if x0.shape != (self.nx,):
+            raise ShapeError("x0", x0.shape, (self.nx,))
+        if not np.all(np.isfinite(x0)):
+            raise NonFiniteError("x0", x0)
+        goal_rad = check_goal(self.params, goal_rad)
         io["x0"][:] = x0
         io["goal"][:] = goal_rad
         self._feedback.eval()
