@@ -25,8 +25,10 @@ Pressures are gauge [kPa]; rates [kPa/s]; times [s].
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
+import casadi as ca
 import numpy as np
 
 from .errors import ParameterError
@@ -79,6 +81,23 @@ class PressureLoopConfig:
                 raise ParameterError(name, getattr(self, name), ">= 0", where)
 
 
+@dataclass(frozen=True)
+class ArrayOps:
+    """The few elementwise primitives the valve law needs, for numpy arrays or CasADi symbols, so the
+    loop is written once and evaluated numerically or compiled into the plant's CasADi step."""
+
+    where: Callable
+    fmax: Callable
+    fmin: Callable
+    sqrt: Callable
+    fabs: Callable
+    const: Callable
+
+
+NUMPY_OPS = ArrayOps(np.where, np.maximum, np.minimum, np.sqrt, np.abs, np.asarray)
+CASADI_OPS = ArrayOps(ca.if_else, ca.fmax, ca.fmin, ca.sqrt, ca.fabs, lambda a: ca.DM(np.asarray(a, float)))
+
+
 class PressureLoop:
     """PIDs and valves of all 2·na bladders of an arm (interleaved P0, P1 as in pneumatics.py).
 
@@ -95,9 +114,35 @@ class PressureLoop:
         self.n = alpha.size
         self.reset()
 
-    def orifice(self, dp_kpa):
+    def orifice(self, dp_kpa, ops: ArrayOps = NUMPY_OPS):
         """f(Δ) = Δ / sqrt(|Δ| + laminar) [sqrt(kPa)]: sqrt-like orifice flow, linear near Δ = 0."""
-        return dp_kpa / np.sqrt(np.abs(dp_kpa) + self.config.laminar_kpa)
+        return dp_kpa / ops.sqrt(ops.fabs(dp_kpa) + self.config.laminar_kpa)
+
+    @property
+    def stateless(self) -> bool:
+        """True when the PID has no memory (ki = kd = 0, the defaults): one step is a pure function."""
+        return not self.ki_per_s2 and not self.config.kd
+
+    def _valve(self, p_kpa, want, ops: ArrayOps):
+        """Valve opening for a wanted rate (inverting the orifice law) -> (gain, c0, sign, raw, opening)."""
+        cfg = self.config
+        up = want >= 0.0
+        c0 = ops.where(up, cfg.supply_kpa, -cfg.atm_kpa)
+        sign = ops.where(up, -1.0, 1.0)
+        dp = c0 + sign * p_kpa  # pressure drop across the open port
+        cap = self.k_valve * self.orifice(ops.fmax(dp, 0.0), ops)  # the fastest rate the valve can give
+        raw = want / ops.fmax(cap, 1e-12)
+        opening = ops.fmin(ops.fmax(raw, -1.0), 1.0)
+        return self.k_valve * opening, c0, sign, raw, opening
+
+    def stateless_update(self, p_kpa, pd_kpa, ops: ArrayOps = NUMPY_OPS):
+        """The memoryless (ki = kd = 0) PID + valve -> (gain, c0, sign, opening); numpy or CasADi."""
+        cfg = self.config
+        want = ops.const(self.kp_per_s) * (pd_kpa - p_kpa)
+        if cfg.leak_per_s:
+            want = want + cfg.leak_per_s * (p_kpa - cfg.atm_kpa)
+        gain, c0, sign, _, opening = self._valve(p_kpa, want, ops)
+        return gain, c0, sign, opening
 
     def reset(self) -> None:
         """Clear the PID integrators and derivative memory."""
@@ -126,16 +171,10 @@ class PressureLoop:
             if self._e_prev is not None:
                 want = want + cfg.kd * (e - self._e_prev) / dt_s
             self._e_prev = e
-        up = want >= 0.0
-        c0 = np.where(up, cfg.supply_kpa, -cfg.atm_kpa)
-        sign = np.where(up, -1.0, 1.0)
-        dp = c0 + sign * p_kpa  # pressure drop across the open port
-        cap = self.k_valve * self.orifice(np.maximum(dp, 0.0))  # the fastest rate the valve can give
-        raw = want / np.maximum(cap, 1e-12)
+        gain, c0, sign, raw, self.opening = self._valve(p_kpa, want, NUMPY_OPS)
         if self.ki_per_s2:  # conditional integration (anti-windup): only while the valve is not saturated
             self.integral = self.integral + np.where(np.abs(raw) <= 1.0, e * dt_s, 0.0)
-        self.opening = np.minimum(np.maximum(raw, -1.0), 1.0)
-        return self.k_valve * self.opening, c0, sign
+        return gain, c0, sign
 
     def rate_coefficients(self, opening: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(gain, c0, sign) with dP/dt = gain·f(c0 + sign·P) − leak·(P − atm) for held openings."""
@@ -147,9 +186,9 @@ class PressureLoop:
         """dP/dt [kPa/s] of bladders at pressures p with valve openings held at `opening`."""
         return self.rate_with(p_kpa, *self.rate_coefficients(opening))
 
-    def rate_with(self, p_kpa: np.ndarray, gain: np.ndarray, c0: np.ndarray, sign: np.ndarray) -> np.ndarray:
-        """dP/dt [kPa/s] from precomputed rate_coefficients (the fast path of rate)."""
+    def rate_with(self, p_kpa, gain, c0, sign, ops: ArrayOps = NUMPY_OPS):
+        """dP/dt [kPa/s] from precomputed rate_coefficients (the fast path of rate); numpy or CasADi."""
         dp = c0 + sign * p_kpa
-        out = gain * dp / np.sqrt(np.abs(dp) + self.config.laminar_kpa)
+        out = gain * dp / ops.sqrt(ops.fabs(dp) + self.config.laminar_kpa)
         leak = self.config.leak_per_s
         return out - leak * (p_kpa - self.config.atm_kpa) if leak else out

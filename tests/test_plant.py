@@ -232,3 +232,32 @@ def test_same_seed_same_run_bit_for_bit():
         runs.append(plant.x)
     assert np.array_equal(runs[0], runs[1])
     assert not np.array_equal(runs[0], runs[2])
+
+
+@pytest.mark.parametrize("preset", ["grub", "king_louie_arm"])
+def test_casadi_backend_matches_the_pinocchio_reference(preset):
+    """The compiled CasADi step (ABA written from the same Pinocchio model) reproduces the pinocchio.aba
+    reference step to 1e-12 over random commands, a payload change and disturbance noise."""
+    from nmpc_arm.params import preset as get_preset
+
+    params = get_preset(preset)
+    ref = Plant(params, PlantConfig(backend="pinocchio", torque_noise_nm=0.01), seed=5)
+    fast = Plant(params, PlantConfig(backend="casadi", torque_noise_nm=0.01), seed=5)
+    rng = np.random.default_rng(1)
+    for k in range(120):
+        if k % 20 == 0:
+            u = rng.uniform(0.0, 117.2, 2 * params.n_actuated)
+        if k == 60:
+            ref.set_payload(0.3)
+            fast.set_payload(0.3)
+        ref.set_command(u)
+        fast.set_command(u)
+        ref.step(4)
+        fast.step(4)
+    assert np.abs(ref.x - fast.x).max() < 1e-12
+    assert np.abs(ref.loop.opening - fast.loop.opening).max() < 1e-12
+
+
+def test_unknown_backend_is_rejected():
+    with pytest.raises(ParameterError, match="backend"):
+        PlantConfig(backend="mujoco")
