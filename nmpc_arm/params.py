@@ -13,6 +13,7 @@ import tomllib
 from collections.abc import Sequence
 from dataclasses import MISSING as dataclasses_MISSING
 from dataclasses import asdict, dataclass, fields, replace
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
@@ -142,7 +143,7 @@ class ArmParams:
     def n_joints(self) -> int:
         return len(self.joints)
 
-    @property
+    @cached_property
     def actuated_indices(self) -> tuple[int, ...]:
         """Indices of the joints that have bladders."""
         return tuple(i for i, j in enumerate(self.joints) if j.actuated)
