@@ -19,6 +19,9 @@ def chromium() -> Path:
         env = {**os.environ, "DEBIAN_FRONTEND": "noninteractive"}
         cmd = ["apt-get", "install", "-y", "--no-install-recommends", "chromium"]
         done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=900)
+        if done.returncode != 0:  # a fresh machine has no package lists yet
+            subprocess.run(["apt-get", "update"], env=env, capture_output=True, text=True, timeout=900)
+            done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=900)
         if done.returncode != 0 or not CHROMIUM.exists():
             pytest.skip(f"apt-get install chromium failed ({done.returncode}): {done.stderr[-500:]}")
     return CHROMIUM
