@@ -2,7 +2,8 @@
 
 Per controller tick (T ticks, at t_s; n joints, na actuated, nb = 2·na bladders):
     t_s (T,) [s]                        tick times
-    q_true_rad (T, n), v_true_rad_s (T, n), p_true_kpa (T, nb)     plant state at the tick
+    q_true_rad (T, n), v_true_rad_s (T, n), p_true_kpa (T, nb)     true state at the tick (simulator's
+                                        truth(); NaN when the robot is hardware without truth)
     q_est_rad (T, n), v_est_rad_s (T, n), p_est_kpa (T, nb)        estimate handed to the controller
     degraded (T,) bool                  estimator's degraded flag
     goal_rad (T, na)                    goal of the actuated joints
