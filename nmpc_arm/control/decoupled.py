@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pinocchio as pin
 
-from ..errors import ParameterError
+from ..errors import NonFiniteError, ParameterError, ShapeError
 from ..params import ArmParams
 from ..signals import ControlStep, StateEstimate
 from .base import CommandLimits, check_estimate, check_goal
@@ -128,6 +128,7 @@ class DecoupledMpcBase:
         self._u_prev: np.ndarray | None = None
         self._plan: np.ndarray | None = None  # (N, m·na) last good plan, step-major
         self._plan_age = 0
+        self._disturbance = np.zeros(params.n_joints)  # known external joint torques (set_disturbance)
 
     # ------------------------------------------------------------------ model / QP data
     def _build_joint(self, k: int, q_lin: float, inertia: float) -> None:
@@ -233,6 +234,17 @@ class DecoupledMpcBase:
             info={"qp_time_s": res.solve_time_s, "relinearized": rebuilt, **extra_info,
                   "slack_rad": res.z[:, -1] / _SLACK_SCALE, "qp_status": res.status},
         )
+
+    def set_disturbance(self, tau_nm: np.ndarray) -> None:
+        """Known external joint torques tau_nm (n,) [N·m] (e.g. a disturbance observer's estimate), held
+        over the horizon from the next step on and kept across reset: added to each actuated joint's
+        disturbance torque (its own entry; zero by default)."""
+        tau = np.asarray(tau_nm, dtype=float).reshape(-1)
+        if tau.shape != (self.params.n_joints,):
+            raise ShapeError("tau_nm", tau.shape, (self.params.n_joints,))
+        if not np.all(np.isfinite(tau)):
+            raise NonFiniteError("tau_nm", tau)
+        self._disturbance = tau.copy()
 
     # ------------------------------------------------------------------ protocol
     def reset(self, estimate: StateEstimate, u_prev_kpa: np.ndarray | None = None) -> None:

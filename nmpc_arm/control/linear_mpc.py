@@ -3,7 +3,8 @@
 Per actuated joint i the model is dynamics.joint_linear_model (state [q̇, q, P0, P1], input
 [Pd0, Pd1]), discretised with the bilinear transform at dt_s, plus a constant torque disturbance w_i
 held over the horizon (the gravity torque −g_i(q) at the measured pose, from the arm's Pinocchio model,
-when `gravity_feedforward`; the paper treated gravity as an unmodelled disturbance). Linearisation:
+when `gravity_feedforward`; the paper treated gravity as an unmodelled disturbance), plus the joint's
+entry of any known external torque given by set_disturbance (e.g. control/disturbance.py). Linearisation:
 
 * inertia I_i = M(q_ref)_ii (joint-space inertia, pinocchio.crba), the stiffness secant k_s(q_ref,i);
 * q_ref = the goal (actuated joints at their goal angles, passive joints at their measured angle) by
@@ -99,6 +100,7 @@ class DecoupledLinearMpc(DecoupledMpcBase):
             w = -self._terms.gravity(estimate.q_rad)[self._idx]
         else:
             w = np.zeros(na)
+        w = w + self._disturbance[self._idx]                               # set_disturbance (0 by default)
         g = self._gradient(np.einsum("jik,jk->ji", self._Gx, x0) + np.einsum("jik,jk->ji", self._Gu, uprev)
                            + self._Gw * w[:, None] + self._Gg * goal[:, None] + self._G0)
         xfree = (np.einsum("jik,jk->ji", self._Phi, x0) + np.einsum("jik,jk->ji", self._Gam1, uprev)

@@ -8,7 +8,7 @@ multiple shooting with the inverse-dynamics form. Per node k = 0..N the decision
 
 ordered node by node. Constraints:
 
-    res_k   rnea(q_k, v_k, a_k) − tau_pneu(q_k, v_k, p_k) = 0                 (the only nonlinear ones)
+    res_k   rnea(q_k, v_k, a_k) − tau_pneu(q_k, v_k, p_k) − tau_ext = 0       (the only nonlinear ones)
     dyn_k   trapezoidal (Newmark average acceleration) for q, v; exact zero-order hold for p:
             q⁺ = q + h/2·(v + v⁺),  v⁺ = v + h/2·(a + a⁺),  p⁺ = e^{−αh}·p + (β/α)(1 − e^{−αh})·u,
             up⁺ = u  (the previous input carried in the state keeps the stage structure)
@@ -16,6 +16,8 @@ ordered node by node. Constraints:
     lim_k   q_min − s_k ≤ q_k ≤ q_max + s_k,  s_k >= 0
     box     p_min ≤ u_k ≤ p_max
 
+tau_ext (n,) [N·m] is a known external joint torque held over the horizon, an NLP parameter after the
+goal (zero unless set_disturbance gives one, e.g. a disturbance observer's estimate, control/disturbance.py).
 The trapezoidal rule is A-stable: the stiff wrist/humeral modes (|λ| up to ≈ 735 1/s for the King
 Louie arm, |λ|·h ≈ 2.4 at h = 1/300 s, at the edge of RK4's real-axis bound 2.79) stay stable for any
 prediction step h. The cost is the decoupled MPC's (control/weights.py, paper eq. 8) summed over
@@ -34,7 +36,7 @@ import casadi as ca
 import numpy as np
 
 from ..dynamics import ArmDynamics
-from ..errors import ParameterError
+from ..errors import NonFiniteError, ParameterError, ShapeError
 from ..params import ArmParams
 from ..signals import ControlStep, StateEstimate
 from .base import CommandLimits, check_estimate, check_goal
@@ -104,8 +106,9 @@ class Transcription:
 
     dyn: the whole-arm model; horizon N; step_s h [s] (prediction step); dt_s [s] control period
     (first slew limit); weights: the shared cost weights. Attributes: w (nw,), g (ng,), f (scalar),
-    p (goal, na) SX; hessian (constant cost Hessian, nw×nw DM); w_blocks, g_blocks (index maps);
-    residual: the per-node nonlinear Function (x, a) -> (n,); defect: the per-stage linear
+    p (goal, na), tau_ext (n) and p_nlp = [p; tau_ext] (the NLP's parameter vector) SX; hessian
+    (constant cost Hessian, nw×nw DM); w_blocks, g_blocks (index maps); residual: the per-node
+    nonlinear Function (x, a) -> (n,) without tau_ext (g holds residual − tau_ext); defect: the per-stage linear
     Function (x_k, up_k, a_k, u_k, x_k1, up_k1, a_k1) -> (nx + nu,).
     """
 
@@ -150,6 +153,8 @@ class Transcription:
 
         self.w = w = ca.SX.sym("w", wb.size)
         self.p = goal = ca.SX.sym("goal", na)
+        self.tau_ext = tau_ext = ca.SX.sym("tau_ext", n)
+        self.p_nlp = ca.vertcat(goal, tau_ext)
 
         def var(name, k):
             return w[wb[(name, k)].tolist()]
@@ -161,7 +166,7 @@ class Transcription:
         f = 0
         for k in range(N + 1):
             xk, ak = var("x", k), var("a", k)
-            parts[("res", k)] = self.residual(xk, ak)
+            parts[("res", k)] = self.residual(xk, ak) - tau_ext
             if k >= 1:
                 qk, vk, pk = pn.split(xk)
                 sk = var("s", k)
@@ -241,7 +246,7 @@ class Transcription:
         return ca.Function("nmpc_stage_jac", [x, a], [res, ca.vertcat(*J.nonzeros())], ["x", "a"], ["res", "jac_nz"])
 
     def jac_g(self, stage: ca.Function | None = None) -> ca.Function:
-        """Ipopt's jac_g (w, p) -> (g, ∂g/∂w) assembled from the per-node stage Jacobian (called once
+        """Ipopt's jac_g (w, p_nlp) -> (g, ∂g/∂w) assembled from the per-node stage Jacobian (called once
         per node through map; pass a compiled copy of ``stage_jacobian()`` for speed) and the constant
         Jacobian of the linear constraints."""
         stage = stage if stage is not None else self.stage_jacobian()
@@ -269,20 +274,21 @@ class Transcription:
         if n_lin + len(res_nz) != sp_all.nnz():
             raise AssertionError("overlapping Jacobian blocks")  # internal invariant
         w = ca.MX.sym("w", wb.size)
-        pm = ca.MX.sym("p", self.p.numel())
+        pm = ca.MX.sym("p", self.p_nlp.numel())
+        tau_ext = pm[self.p.numel():]
         cols_xa = np.concatenate([np.concatenate([wb[("x", k)], wb[("a", k)]]) for k in range(N + 1)])
         XA = ca.reshape(w[cols_xa.tolist()], nx + n, N + 1)
         res, jnz = stage.map(N + 1)(XA[:nx, :], XA[nx:, :])
         res_g = np.concatenate([gb[("res", k)] for k in range(N + 1)])
         P = ca.DM.triplet(res_g.tolist(), list(range(len(res_g))), [1.0] * len(res_g), gb.size, len(res_g))
-        g = ca.mtimes(ca.DM(J_lin), w) + ca.mtimes(P, ca.vec(res))
+        g = ca.mtimes(ca.DM(J_lin), w) + ca.mtimes(P, ca.vec(res - ca.repmat(tau_ext, 1, N + 1)))
         J = ca.MX(ca.DM(sp_all, base))
         J.nz[res_nz] = ca.vec(jnz)
         return ca.Function("nlp_jac_g", [w, pm], [g, J], ["x", "p"], ["g", "jac_g_x"])
 
     def hess_lag(self) -> ca.Function:
         """Ipopt's hess_lag: (x, p, lam_f, lam_g) -> upper triangle of lam_f · H (Gauss–Newton)."""
-        w, goal = ca.SX.sym("w", self.w_blocks.size), ca.SX.sym("p", self.p.numel())
+        w, goal = ca.SX.sym("w", self.w_blocks.size), ca.SX.sym("p", self.p_nlp.numel())
         lam_f, lam_g = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", self.g_blocks.size)
         H = ca.triu(ca.SX(self.hessian))
         return ca.Function("nlp_hess_l", [w, goal, lam_f, lam_g], [lam_f * H],
@@ -340,6 +346,17 @@ class CoupledNmpc:
         self._warm: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._plan: tuple[np.ndarray, np.ndarray] | None = None  # (x_pred, u_plan) of the last solve
         self._plan_age = 0
+        self._tau_ext = np.zeros(params.n_joints)  # known external joint torques (set_disturbance)
+
+    def set_disturbance(self, tau_nm: np.ndarray) -> None:
+        """Known external joint torques tau_nm (n,) [N·m] (e.g. a disturbance observer's estimate) in the
+        model from the next step on (the NLP parameter tau_ext; zero by default, kept across reset)."""
+        tau = np.asarray(tau_nm, dtype=float).reshape(-1)
+        if tau.shape != (self.params.n_joints,):
+            raise ShapeError("tau_nm", tau.shape, (self.params.n_joints,))
+        if not np.all(np.isfinite(tau)):
+            raise NonFiniteError("tau_nm", tau)
+        self._tau_ext = tau.copy()
 
     def _stage_function(self, codegen: bool, cache_dir: str | None):
         """The per-node stage Jacobian, compiled when asked (nmpc_arm.codegen.CompileResult)."""
@@ -356,7 +373,7 @@ class CoupledNmpc:
             ipopt.setdefault("max_wall_time", self.max_solve_time_s)
         opts = {"print_time": False, "error_on_fail": False, "hess_lag": self.tr.hess_lag(),
                 "jac_g": self.tr.jac_g(self.codegen_info.function), **opts, "ipopt": ipopt}
-        nlp = {"x": self.tr.w, "p": self.tr.p, "f": self.tr.f, "g": self.tr.g}
+        nlp = {"x": self.tr.w, "p": self.tr.p_nlp, "f": self.tr.f, "g": self.tr.g}
         try:
             return ca.nlpsol(f"coupled_nmpc_{label}", self.solver_name, nlp, opts)
         except RuntimeError as exc:
@@ -388,7 +405,7 @@ class CoupledNmpc:
         x0 = estimate.state_vector()
         u_prev = self._u_prev
         lbw, ubw, lbg, ubg = self.tr.bounds(x0, u_prev)
-        args = {"lbx": lbw, "ubx": ubw, "lbg": lbg, "ubg": ubg, "p": goal}
+        args = {"lbx": lbw, "ubx": ubw, "lbg": lbg, "ubg": ubg, "p": np.concatenate([goal, self._tau_ext])}
         if self._warm is None:
             solver = self._solver_cold
             args["x0"] = self.tr.constant_guess(x0, u_prev)

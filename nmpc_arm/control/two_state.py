@@ -4,8 +4,9 @@ Per actuated joint the model has state [q̇, q] and one input, the virtual equil
     I q̈ = K (θ − q) − k_d q̇,       K = k_s(q_ref) (stiffness secant; q_ref as in the four-state MPC)
 discretised with the bilinear transform. The commanded pressures are the static equilibrium pressures
 of θ at mean pressure P_T (ArmPneumatics.static_pressures, which also absorbs the measured-pose gravity
-torque when `gravity_feedforward`). Pressure dynamics are NOT modelled: the controller assumes the
-bladders reach the mapped pressures at once, which is why it overshoots.
+torque when `gravity_feedforward`, less any known external torque given by set_disturbance). Pressure
+dynamics are NOT modelled: the controller assumes the bladders reach the mapped pressures at once,
+which is why it overshoots.
 
 Cost, the analogue of eq. (8) with the same MpcWeights: over k = 1..N
     Q(q_goal − q[k])² + R q̇[k]² + S·Σ_b (P_b(θ[k−1]) − P_T)² + du·Σ_b (ΔP_b)²
@@ -139,6 +140,7 @@ class TwoStateMpc(DecoupledMpcBase):
         na, N = self._na, self._N
         tau_full = (self._terms.gravity(estimate.q_rad) if self.settings.gravity_feedforward
                     else np.zeros(self.params.n_joints))
+        tau_full = tau_full - self._disturbance                            # set_disturbance (0 by default)
         tau_g = tau_full[self._idx]
         if self._theta_prev is None:
             self._theta_prev = self._theta_of_pressures(self._u_prev, tau_g)

@@ -4,7 +4,11 @@ the arm's test poses and one closed-loop trial.
 Controller names (results use them): 'two-state', 'four-state' (the paper's decoupled MPC, gravity
 treated as an unmodelled disturbance), 'four-state-gff' (the same with measured-pose gravity
 feed-forward, an extra baseline), 'nmpc' (coupled NMPC, Ipopt, converged) and 'nmpc-rti' (coupled
-NMPC, one real-time SQP iteration per step). All take the same MpcWeights.
+NMPC, one real-time SQP iteration per step). All take the same MpcWeights. Offset-free variants
+(control/disturbance.py: a momentum disturbance observer on the controller's model feeds its torque
+estimate to the controller): 'four-state-do' (four-state with measured-pose gravity feed-forward plus
+the observer's estimate of what the model misses), 'nmpc-do' and 'nmpc-rti-do' (the latter only where
+RealtimeNmpc has set_disturbance).
 """
 
 from __future__ import annotations
@@ -29,7 +33,9 @@ from ..params import ArmParams, load_params
 from ..runlog import RunLog
 from ..runner import GoalSchedule, PayloadEvent, RunConfig, run_closed_loop
 
-CONTROLLER_NAMES = ("two-state", "four-state", "four-state-gff", "nmpc", "nmpc-rti")
+CONTROLLER_NAMES = ("two-state", "four-state", "four-state-gff", "nmpc", "nmpc-rti", "four-state-do", "nmpc-do",
+                    "nmpc-rti-do")
+OFFSET_FREE_SUFFIX = "-do"
 MODEL_CHOICES = ("identified", "truth")
 # Controllers are built from the committed sysid results (nmpc_arm/data/) unless told otherwise.
 DEFAULT_MODEL = "identified"
@@ -47,6 +53,20 @@ def make_controller(name: str, model_params: ArmParams, weights: MpcWeights | No
 
 def _build_controller(name: str, model_params: ArmParams, weights: MpcWeights, dt_s: float,
                       horizon: int) -> Controller:
+    if name in CONTROLLER_NAMES and name.endswith(OFFSET_FREE_SUFFIX):
+        from ..control.disturbance import MomentumObserver, OffsetFree
+
+        base = name[: -len(OFFSET_FREE_SUFFIX)]
+        # The observer estimates what the controller's full model misses, so the decoupled MPC keeps
+        # the model's gravity as feed-forward and adds the estimate to it.
+        inner = _build_controller("four-state-gff" if base == "four-state" else base, model_params, weights, dt_s,
+                                  horizon)
+        if not callable(getattr(inner, "set_disturbance", None)):
+            raise ParameterError("controller", name, f"a controller whose '{base}' has set_disturbance",
+                                 "make_controller")
+        ctrl = OffsetFree(inner, MomentumObserver(model_params, dt_s=dt_s))
+        ctrl.name = name  # 'four-state-do', not 'four-state-gff-do': the results' name
+        return ctrl
     if name in ("two-state", "four-state", "four-state-gff"):
         from ..control.linear_mpc import DecoupledLinearMpc, LinearMpcSettings
 
@@ -71,15 +91,22 @@ def _build_controller(name: str, model_params: ArmParams, weights: MpcWeights, d
     raise ParameterError("controller", name, f"one of {CONTROLLER_NAMES}", "make_controller")
 
 
-def available_controllers() -> tuple[str, ...]:
-    """The controller names whose modules are importable in this checkout."""
-    modules = {"two-state": "two_state", "four-state": "linear_mpc", "four-state-gff": "linear_mpc",
-               "nmpc": "nmpc", "nmpc-rti": "rti"}
+def available_controllers(offset_free: bool = False) -> tuple[str, ...]:
+    """The controller names whose modules are importable in this checkout; with offset_free, also the
+    '-do' variants whose controller has set_disturbance."""
+    modules = {"two-state": ("two_state", "TwoStateMpc"), "four-state": ("linear_mpc", "DecoupledLinearMpc"),
+               "four-state-gff": ("linear_mpc", "DecoupledLinearMpc"), "nmpc": ("nmpc", "CoupledNmpc"),
+               "nmpc-rti": ("rti", "RealtimeNmpc")}
     out = []
     for name in CONTROLLER_NAMES:
+        base = name[: -len(OFFSET_FREE_SUFFIX)] if name.endswith(OFFSET_FREE_SUFFIX) else name
+        if base != name and not offset_free:
+            continue
         try:
-            importlib.import_module(f"nmpc_arm.control.{modules[name]}")
-        except ImportError:
+            cls = getattr(importlib.import_module(f"nmpc_arm.control.{modules[base][0]}"), modules[base][1])
+        except (ImportError, AttributeError):
+            continue
+        if base != name and not callable(getattr(cls, "set_disturbance", None)):
             continue
         out.append(name)
     return tuple(out)
