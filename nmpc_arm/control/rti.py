@@ -200,7 +200,7 @@ class RealtimeNmpc:
             "Y": _f(2 * n, ny * N), "u_prev": _f(nu), "h": _f(nz, nz), "a": _f(m, nz),
             "ZwT": _f(*condense_fn.size_out("ZwT")), "goal": _f(self.na), "z": _f(nz), "x0": _f(nx),
             "XP": _f(nx, N + 1), "AP": _f(n, N + 1), "UP": _f(nu, N),
-            "g": _f(nz), "lba": _f(m), "uba": _f(m),
+            "g": _f(nz), "lba": _f(m), "uba": _f(m), "tau_ext": _f(n),
             "lbx": np.concatenate([np.tile(-self.limits.slew_per_step_kpa, self.nb), np.zeros(2 * n)]),
             "ubx": np.concatenate([np.tile(self.limits.slew_per_step_kpa, self.nb), np.full(2 * n, opt.slack_max_rad)]),
         }
@@ -245,12 +245,12 @@ class RealtimeNmpc:
         nb, nzr, ny = self.nb, self.nzr, nx + nu + 1
         D, G = self.tr.p_decay, self.tr.p_gain
         # model, per node: linearised residual R + Jx (x − x̄) + Ja (a − ā) = 0 → a = α + K x
-        x, a = ca.SX.sym("x", nx), ca.SX.sym("a", n)
-        res = self.tr.residual(x, a)
+        x, a, d = ca.SX.sym("x", nx), ca.SX.sym("a", n), ca.SX.sym("d", n)
+        res = self.tr.residual(x, a) - d   # d: known external joint torques (set_disturbance), 0 by default
         J = ca.jacobian(res, ca.vertcat(x, a))
         Jx, Ja = J[:, :nx], J[:, nx:]
         sol = ca.solve(Ja, ca.horzcat(Jx, res - ca.mtimes(Jx, x)))
-        node = ca.Function("rti_node", [x, a], [-sol[:, :nx], a - sol[:, nx]])
+        node = ca.Function("rti_node", [x, a, d], [-sol[:, :nx], a - sol[:, nx]])
         # per stage: trapezoid q' = q + h/2 (v + v'), v' = v + h/2 (a + a'), a' = α' + K' x', p' = D p + G u
         K0, K1 = ca.SX.sym("K0", n, nx), ca.SX.sym("K1", n, nx)
         al0, al1 = ca.SX.sym("al0", n), ca.SX.sym("al1", n)
@@ -263,10 +263,11 @@ class RealtimeNmpc:
         Yv = ca.solve(Mv, rhs)
         Yq = ca.horzcat(I, 0.5 * h * I, ca.DM.zeros(n, ny - 2 * n)) + 0.5 * h * Yv
         stage = ca.Function("rti_stage", [K0, al0, K1, al1], [ca.vertcat(Yq, Yv)])
-        XB, AB = ca.MX.sym("XB", nx, N + 1), ca.MX.sym("AB", n, N + 1)
-        Kall, ALall = node.map(N + 1, "serial")(XB, AB)
+        XB, AB, TAU = ca.MX.sym("XB", nx, N + 1), ca.MX.sym("AB", n, N + 1), ca.MX.sym("tau_ext", n)
+        Kall, ALall = node.map(N + 1, "serial")(XB, AB, ca.repmat(TAU, 1, N + 1))
         Yall = stage.map(N, "serial")(Kall[:, :nx * N], ALall[:, :N], Kall[:, nx:], ALall[:, 1:])
-        model = ca.Function("rti_model", [XB, AB], [Kall, ALall, Yall], ["XB", "AB"], ["K", "AL", "Y"])
+        model = ca.Function("rti_model", [XB, AB, TAU], [Kall, ALall, Yall], ["XB", "AB", "tau_ext"],
+                            ["K", "AL", "Y"])
 
         # constant pressure prediction: p_k = ZpR[k] r + diag(D^k) p0 + P[k] ⊙ u_prev
         blk = [np.kron(self._E[k], np.eye(nu)) for k in range(N)]    # (nu, nzr): u_k − u_prev = blk[k] r
@@ -357,6 +358,18 @@ class RealtimeNmpc:
     def _qp_stats(self) -> dict:
         """Solver statistics of the last buffered QP call (the buffer's own memory slot)."""
         return self._qp_buf.stats()
+
+    def set_disturbance(self, tau_nm: np.ndarray) -> None:
+        """Known external joint torques tau_nm (n,) [N·m] (e.g. a disturbance observer's estimate) added to
+        the model: rnea(q, v, a) − τ_pneu − tau_ext = 0 over the whole horizon. It enters the linearisation,
+        so it takes effect from the next preparation phase (the QP already prepared for this step keeps
+        the previous value: one control period later, 3.3 ms at 300 Hz)."""
+        tau = np.asarray(tau_nm, dtype=float).reshape(-1)
+        if tau.shape != (self.n,):
+            raise ShapeError("tau_nm", tau.shape, (self.n,))
+        if not np.all(np.isfinite(tau)):
+            raise NonFiniteError("tau_nm", tau)
+        self._io["tau_ext"][:] = tau
 
     # ------------------------------------------------------------------ protocol
     def reset(self, estimate: StateEstimate, u_prev_kpa: np.ndarray | None = None) -> None:
