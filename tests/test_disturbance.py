@@ -1,0 +1,234 @@
+"""Offset-free control (nmpc_arm.control.disturbance): the momentum observer against known torques,
+the set_disturbance hooks, and closed-loop steady-state error under an unknown payload."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from nmpc_arm.control.base import CommandLimits, Controller
+from nmpc_arm.control.disturbance import MomentumObserver, ObserverSettings, OffsetFree
+from nmpc_arm.control.linear_mpc import DecoupledLinearMpc, LinearMpcSettings
+from nmpc_arm.control.two_state import TwoStateMpc
+from nmpc_arm.errors import NonFiniteError, ParameterError, ShapeError
+from nmpc_arm.experiments.setup import TrialSpec, make_controller, pose_rad, run_trial
+from nmpc_arm.kinematics import EE_FRAME
+from nmpc_arm.params import grub, king_louie_arm
+from nmpc_arm.plant import Plant
+from nmpc_arm.pneumatics import ArmPneumatics
+from nmpc_arm.runner import GoalSchedule, PayloadEvent
+from nmpc_arm.signals import StateEstimate
+
+DT = 1.0 / 300.0
+ARM = king_louie_arm()
+POSE1 = pose_rad("pose1")  # flexion 40°, elbow 50°: gravity-loaded
+
+
+def _est(t, q, v, p, degraded=False):
+    return StateEstimate(t, np.asarray(q, float), np.asarray(v, float), np.asarray(p, float), degraded)
+
+
+def _holding_pressures(params, q):
+    """Pressures holding q against the model's gravity (clipped to the limits)."""
+    model = params.build_model()
+    pn = ArmPneumatics(params)
+    g = pin.computeGeneralizedGravity(model, model.createData(), q)
+    return np.clip(pn.static_pressures(q, g, 50.0), *pn.pressure_limits_kpa())
+
+
+def _observe_plant(plant, obs, seconds):
+    """Feed the observer the plant's true state at 300 Hz (4 plant steps each) for `seconds`; returns
+    the outputs (steps, n)."""
+    out = []
+    obs.reset(_est(plant.t_s, plant.q, plant.v, plant.p))
+    for _ in range(int(round(seconds / DT))):
+        plant.step(4)
+        out.append(obs.update(plant.t_s, _est(plant.t_s, plant.q, plant.v, plant.p)))
+    return np.array(out)
+
+
+# ---------------------------------------------------------------------- observer
+def test_discrete_filter_matches_closed_form():
+    """Grub held at q = 0, v = 0 with bladders giving a torque c: the model says the momentum should
+    grow at c, it does not, so τ_ext = −c. The implicit-trapezoid recursion gives exactly
+    r_k = −c·(1 − ρ^k), ρ = (1 − K·h/2)/(1 + K·h/2) (≈ e^{−K·t})."""
+    params = grub()
+    j = params.joints[0]
+    p = np.array([70.0, 30.0])
+    c = j.gamma0_nm_per_kpa * p[0] - j.gamma1_nm_per_kpa * p[1]
+    K = 5.0
+    obs = MomentumObserver(params, gain_per_s=K, dt_s=DT)
+    obs.reset(_est(0.0, [0.0], [0.0], p))
+    rho = (1 - K * DT / 2) / (1 + K * DT / 2)
+    for k in range(1, 301):
+        r = obs.update(k * DT, _est(k * DT, [0.0], [0.0], p))
+        np.testing.assert_allclose(r, [-c * (1 - rho**k)], rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(r, [-c * (1 - np.exp(-K * 1.0))], rtol=1e-5)  # continuous-time filter
+
+
+def test_recovers_payload_torque_on_plant():
+    """A 0.2 kg point mass at 'ee' the observer's model lacks: after 15 time constants (K = 5/s, 3 s)
+    τ̂_ext equals the payload's gravity torque J(q)ᵀ·m·g (Pinocchio frame Jacobian) within 1e-3 N·m
+    (measured 9e-5; the arm still creeps, so the payload's inertial torque is not quite zero)."""
+    q_hold = np.concatenate([[0.0], POSE1])
+    p_hold = _holding_pressures(ARM, q_hold)
+    plant = Plant(ARM, x0=np.concatenate([np.zeros(12), 0.5 * p_hold]))
+    plant.set_command(p_hold)
+    mass = 0.2
+    plant.set_payload(mass)
+    r = _observe_plant(plant, MomentumObserver(ARM, gain_per_s=5.0, dt_s=DT), 3.0)[-1]
+    model = ARM.build_model()
+    data = model.createData()
+    pin.computeJointJacobians(model, data, plant.q)
+    pin.updateFramePlacements(model, data)
+    J = pin.getFrameJacobian(model, data, model.getFrameId(EE_FRAME), pin.LOCAL_WORLD_ALIGNED)[:3]
+    ref = J.T @ (mass * model.gravity.linear)
+    assert np.abs(ref).max() > 0.5  # a real load on flexion/elbow
+    np.testing.assert_allclose(r, ref, atol=1e-3)
+
+
+def test_zero_when_model_equals_plant():
+    """Model = plant: at rest (zero pressures, after the passive shoulder has sagged to its equilibrium
+    for 4 s) |τ̂_ext| < 1e-9 N·m (measured 7e-13); in motion (released from
+    half the holding pressures towards pose 1, joint speeds up to ≈ 1 rad/s) |τ̂_ext| < 5e-3 N·m
+    (measured 1.3e-3: the observer's trapezoid at 300 Hz vs the plant's RK4 at 1200 Hz), against
+    a 0.2 kg payload's ≈ 1 N·m."""
+    sagged = Plant(ARM)
+    sagged.advance(4.0)
+    assert np.abs(sagged.v).max() < 1e-4
+    rest = _observe_plant(sagged, MomentumObserver(ARM, dt_s=DT), 0.5)
+    assert np.abs(rest).max() < 1e-9
+    q_hold = np.concatenate([[0.0], POSE1])
+    p_hold = _holding_pressures(ARM, q_hold)
+    plant = Plant(ARM, x0=np.concatenate([np.zeros(12), 0.5 * p_hold]))
+    plant.set_command(p_hold)
+    v_max = 0.0
+    obs = MomentumObserver(ARM, dt_s=DT)
+    obs.reset(_est(0.0, plant.q, plant.v, plant.p))
+    worst = 0.0
+    for _ in range(300):
+        plant.step(4)
+        v_max = max(v_max, np.abs(plant.v).max())
+        worst = max(worst, np.abs(obs.update(plant.t_s, _est(plant.t_s, plant.q, plant.v, plant.p))).max())
+    assert v_max > 0.3  # it really moved
+    assert worst < 5e-3
+
+
+def test_nan_and_degraded_estimates_hold_the_last_value():
+    params = grub()
+    p = np.array([70.0, 30.0])
+    obs = MomentumObserver(params, gain_per_s=5.0, dt_s=DT)
+    obs.reset(_est(0.0, [0.0], [0.0], p))
+    for k in range(1, 31):
+        last = obs.update(k * DT, _est(k * DT, [0.0], [0.0], p))
+    bad = [_est(31 * DT, [np.nan], [0.0], p), _est(32 * DT, [0.0], [np.inf], p),
+           _est(33 * DT, [0.0], [0.0], [np.nan, 1.0]), _est(34 * DT, [0.5], [3.0], p, degraded=True)]
+    for e in bad:
+        out = obs.update(e.t_s, e)
+        assert np.all(np.isfinite(out)) and np.array_equal(out, last)
+    assert np.array_equal(obs.update(np.nan, _est(35 * DT, [0.0], [0.0], p)), last)
+    # After the gap the recursion restarts from the next good sample, r held, then carries on: the
+    # estimate approaches −c monotonically (no spike from the degraded sample's large state).
+    first_back = obs.update(36 * DT, _est(36 * DT, [0.0], [0.0], p))
+    assert np.array_equal(first_back, last)
+    nxt = obs.update(37 * DT, _est(37 * DT, [0.0], [0.0], p))
+    assert nxt[0] < last[0] < 0.0
+
+
+def test_output_clamped_and_settings_validated():
+    params = grub()
+    p = np.array([117.2, 0.0])           # c = 11.72 N·m
+    obs = MomentumObserver(params, gain_per_s=50.0, dt_s=DT, tau_max_nm=2.0)
+    obs.reset(_est(0.0, [0.0], [0.0], p))
+    for k in range(1, 301):
+        out = obs.update(k * DT, _est(k * DT, [0.0], [0.0], p))
+    np.testing.assert_allclose(out, [-2.0], atol=0.0)
+    obs.set_bound(np.array([20.0]))
+    np.testing.assert_allclose(obs.value, [-11.72], rtol=1e-6)  # internal r kept converging
+    with pytest.raises(ParameterError, match="gain_per_s"):
+        ObserverSettings(gain_per_s=0.0)
+    with pytest.raises(ParameterError, match="tau_max_nm"):
+        MomentumObserver(params, tau_max_nm=float("nan"))
+    with pytest.raises(ParameterError, match="tau_max_nm"):
+        obs.set_bound(-1.0)
+    with pytest.raises(ShapeError):
+        obs.set_bound(np.ones(3))
+    with pytest.raises(ShapeError):
+        obs.update(0.0, _est(0.0, [0.0, 0.0], [0.0], p))
+
+
+# ---------------------------------------------------------------------- hooks
+@pytest.mark.parametrize("cls", [DecoupledLinearMpc, TwoStateMpc])
+def test_decoupled_hook_equals_gravity_feedforward(cls):
+    """set_disturbance(−g(q)) on a controller without gravity feed-forward gives the same command as
+    the controller with feed-forward (the hook adds to the same disturbance torque), to 1e-9 kPa."""
+    q = np.concatenate([[0.05], POSE1 * 0.7])
+    est = _est(0.0, q, np.zeros(6), _holding_pressures(ARM, q))
+    with_ff = cls(ARM, settings=LinearMpcSettings(gravity_feedforward=True))
+    hooked = cls(ARM, settings=LinearMpcSettings(gravity_feedforward=False))
+    model = ARM.build_model()
+    hooked.set_disturbance(-pin.computeGeneralizedGravity(model, model.createData(), q))
+    for k in range(3):
+        a, b = with_ff.step(k * DT, est, POSE1), hooked.step(k * DT, est, POSE1)
+        np.testing.assert_allclose(b.u_kpa, a.u_kpa, atol=1e-9)
+    with pytest.raises(ShapeError):
+        hooked.set_disturbance(np.zeros(5))
+    with pytest.raises(NonFiniteError):
+        hooked.set_disturbance(np.full(6, np.nan))
+
+
+def test_offset_free_wrapper_protocol_and_info():
+    inner = DecoupledLinearMpc(ARM)
+    ctrl = OffsetFree(inner, MomentumObserver(ARM, dt_s=DT))
+    assert isinstance(ctrl, Controller) and ctrl.name == "four-state-do" and ctrl.dt_s == inner.dt_s
+    est = _est(0.0, np.zeros(6), np.zeros(6), np.zeros(10))
+    ctrl.reset(est)
+    out = ctrl.step(0.0, est, POSE1)
+    assert out.info["disturbance_nm"].shape == (6,) and np.all(out.info["disturbance_nm"] == 0.0)
+    with pytest.raises(ParameterError, match="set_disturbance"):
+        OffsetFree(object(), MomentumObserver(ARM))
+
+
+# ---------------------------------------------------------------------- closed loop
+def _steady_error_deg(name, payload_kg, seconds=4.0):
+    """Max steady-state angle error [deg] over the actuated joints, mean over the last 0.1 s, of a
+    step from rest to pose 1 with an unknown payload attached from the start (oracle estimate), and
+    the commands sent."""
+    ctrl = make_controller(name, ARM)
+    log = run_trial(ARM, ctrl, TrialSpec(GoalSchedule.constant(tuple(POSE1)), seconds,
+                                         (PayloadEvent(0.0, payload_kg),), oracle=True))
+    q = log["q_true_rad"][-30:][:, list(ARM.actuated_indices)]
+    return float(np.degrees(np.abs(q.mean(axis=0) - POSE1)).max()), log["u_cmd_kpa"]
+
+
+def _assert_limits(us):
+    lim = CommandLimits.of(ARM, DT)
+    assert np.all(us >= lim.p_min_kpa - 1e-9) and np.all(us <= lim.p_max_kpa + 1e-9)
+    assert np.all(np.abs(np.diff(us, axis=0)) <= lim.slew_per_step_kpa + 1e-9)
+
+
+def test_four_state_do_removes_payload_offset():
+    """Unknown 0.2 kg payload at pose 1: four-state (paper baseline) misses by > 3° (measured 15.8°,
+    four-state-gff 9.9°), four-state-do within 0.5° (measured 0.06°); limits hold."""
+    base, _ = _steady_error_deg("four-state", 0.2)
+    do, us = _steady_error_deg("four-state-do", 0.2)
+    assert base > 3.0
+    assert do < 0.5
+    _assert_limits(us)
+
+
+@pytest.mark.slow
+def test_nmpc_do_removes_payload_offset():
+    """Unknown 0.2 kg payload at pose 1: nmpc misses by > 3° (measured 7.1°, wrist), nmpc-do within
+    0.5° (measured 0.11°, the cost's own pressure/angle trade-off without payload is 0.10°)."""
+    base, _ = _steady_error_deg("nmpc", 0.2)
+    do, us = _steady_error_deg("nmpc-do", 0.2)
+    assert base > 3.0
+    assert do < 0.5
+    _assert_limits(us)
+
+
+def test_setup_names():
+    ctrl = make_controller("nmpc-do", grub(), horizon=5)
+    assert ctrl.name == "nmpc-do" and isinstance(ctrl, OffsetFree)
