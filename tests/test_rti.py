@@ -251,3 +251,32 @@ def test_closed_loop_reaches_goal_within_limits_and_tracks_coupled_nmpc(arm, cac
     qmin, qmax = arm.q_limits_rad
     assert np.all(log["q_true_rad"] >= qmin) and np.all(log["q_true_rad"] <= qmax)
     assert not log["fallback_used"].any() and not log["limit_violations"].any()
+
+
+def test_known_disturbance_gives_the_coupled_nmpc_solution_with_that_disturbance(arm, cache):
+    """set_disturbance(τ) in the RTI is the same problem as CoupledNmpc.set_disturbance(τ): iterated to
+    convergence, the first command and predicted trajectory agree (tolerances of the test above), and the
+    disturbance really changes the prediction (> 3e-3 rad somewhere over the horizon, 3× the tolerance; the
+    first command itself sits on the slew limit either way)."""
+    from nmpc_arm.control.nmpc import CoupledNmpc
+
+    tau = np.array([0.3, -0.8, 0.5, 0.05, -0.2, 0.02])  # [N·m], ~a 0.2 kg payload's gravity torques
+    est = _rest_estimate(arm)
+    ref = CoupledNmpc(arm, cache_dir=cache)
+    ref.set_disturbance(tau)
+    ref.reset(est, est.p_kpa)
+    r = ref.step(0.0, est, GOAL_RAD)
+    assert r.status == "ok"
+    rti = RealtimeNmpc(arm, options=RtiOptions(blocks=None, cache_dir=cache))
+    rti.set_disturbance(tau)
+    rti.reset(est, est.p_kpa)
+    out = rti.converge(est.state_vector(), GOAL_RAD, iterations=15)
+    assert out.status == "ok"
+    np.testing.assert_allclose(out.u_kpa, r.u_kpa, atol=1e-2)
+    np.testing.assert_allclose(out.x_pred[:, :12], r.x_pred[:, :12], atol=1e-3)
+    plain = RealtimeNmpc(arm, options=RtiOptions(blocks=None, cache_dir=cache))
+    plain.reset(est, est.p_kpa)
+    undisturbed = plain.converge(est.state_vector(), GOAL_RAD, iterations=15)
+    assert np.abs(undisturbed.x_pred[:, :6] - out.x_pred[:, :6]).max() > 3e-3
+    with pytest.raises(ValueError, match="tau_nm"):
+        rti.set_disturbance(np.zeros(3))
