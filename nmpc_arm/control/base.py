@@ -7,7 +7,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from ..errors import GoalOutOfLimitsError, NonFiniteError, ShapeError
+from ..errors import GoalOutOfLimitsError, InfeasibleSettingsError, NonFiniteError, ShapeError
 from ..params import ArmParams
 from ..pneumatics import ArmPneumatics
 from ..signals import ControlStep, StateEstimate
@@ -65,6 +65,20 @@ class CommandLimits:
         out = np.clip(out, self.p_min_kpa, self.p_max_kpa)
         changed = bool(bad.any() or np.any(np.abs(out - u) > 1e-9))
         return out, changed
+
+
+def check_mpc_settings(params: ArmParams, weights, dt_s: float, horizon: int) -> None:
+    """Reject MPC settings no controller can honour: the target pressure P_T outside a joint's command
+    range (the cost would pull against the box forever), a non-positive period or horizon."""
+    if not (np.isfinite(dt_s) and dt_s > 0.0):
+        raise InfeasibleSettingsError(f"dt_s = {dt_s!r} s: the control period must be > 0")
+    if int(horizon) < 1:
+        raise InfeasibleSettingsError(f"horizon = {horizon!r}: at least one prediction step is needed")
+    for j in params.actuated_joints():
+        if not j.p_min_kpa <= weights.p_target_kpa <= j.p_max_kpa:
+            raise InfeasibleSettingsError(
+                f"p_target_kpa = {weights.p_target_kpa:.6g} kPa is outside joint '{j.name}' command range "
+                f"[{j.p_min_kpa:.6g}, {j.p_max_kpa:.6g}] kPa")
 
 
 def check_goal(params: ArmParams, goal_rad: np.ndarray) -> np.ndarray:

@@ -19,7 +19,7 @@ import pinocchio as pin
 from ..errors import NonFiniteError, ParameterError, ShapeError
 from ..params import ArmParams
 from ..signals import ControlStep, StateEstimate
-from .base import CommandLimits, check_estimate, check_goal
+from .base import CommandLimits, check_estimate, check_goal, check_mpc_settings
 from .qp import DenseQpBatch, QpBatchResult
 from .weights import MpcWeights
 
@@ -109,6 +109,7 @@ class DecoupledMpcBase:
         self.weights = weights or MpcWeights()
         self.settings = settings or LinearMpcSettings()
         self.dt_s = self.settings.dt_s
+        check_mpc_settings(params, self.weights, self.dt_s, self.settings.horizon)
         self.limits = CommandLimits.of(params, self.dt_s)
         self._terms = ArmModelTerms(params)
         self._joints = params.actuated_joints()

@@ -39,7 +39,7 @@ from ..dynamics import ArmDynamics
 from ..errors import NonFiniteError, ParameterError, ShapeError
 from ..params import ArmParams
 from ..signals import ControlStep, StateEstimate
-from .base import CommandLimits, check_estimate, check_goal
+from .base import CommandLimits, check_estimate, check_goal, check_mpc_settings
 from .weights import MpcWeights
 
 _SUCCESS = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
@@ -327,6 +327,7 @@ class CoupledNmpc:
         self.weights = weights if weights is not None else MpcWeights()
         if not isinstance(self.weights, MpcWeights):
             raise ParameterError("weights", weights, "an MpcWeights", "CoupledNmpc")
+        check_mpc_settings(params, self.weights, self.dt_s, horizon)
         if solver not in _SOLVERS:
             raise ParameterError("solver", solver, f"one of {_SOLVERS}", "CoupledNmpc")
         self.max_solve_time_s = None if max_solve_time_s is None else _positive("max_solve_time_s", max_solve_time_s)

@@ -44,7 +44,7 @@ from ..errors import NmpcArmError, NonFiniteError, ParameterError, ShapeError
 from ..params import ArmParams
 from ..pneumatics import ArmPneumatics
 from ..signals import ControlStep, StateEstimate
-from .base import CommandLimits, check_estimate, check_goal
+from .base import CommandLimits, check_estimate, check_goal, check_mpc_settings
 from .nmpc import Transcription
 from .weights import MpcWeights
 
@@ -155,6 +155,7 @@ class RealtimeNmpc:
         self.params, self.dt_s = params, float(dt_s)
         self.weights = weights if weights is not None else MpcWeights()
         self.options = opt = options if options is not None else RtiOptions()
+        check_mpc_settings(params, self.weights, self.dt_s, opt.horizon_steps)
         if opt.step_s is not None and abs(opt.step_s - self.dt_s) > 1e-9 * self.dt_s:
             raise ParameterError("options.step_s", opt.step_s,
                                  f"equal to dt_s = {self.dt_s} s (RTI shifts the plan by one prediction step "
