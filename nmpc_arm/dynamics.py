@@ -26,7 +26,8 @@ def joint_linear_model(
     k = float(joint.stiffness_nm_per_rad(q_lin_rad)) + k_extra_nm_per_rad
     a, b = joint.alpha_per_s, joint.beta_per_s
     A = np.array([
-        [-joint.kd_nms_per_rad / inertia, -k / inertia, joint.gamma0_nm_per_kpa / inertia, -joint.gamma1_nm_per_kpa / inertia],
+        [-joint.kd_nms_per_rad / inertia, -k / inertia,
+         joint.gamma0_nm_per_kpa / inertia, -joint.gamma1_nm_per_kpa / inertia],
         [1.0, 0.0, 0.0, 0.0],
         [0.0, 0.0, -a, 0.0],
         [0.0, 0.0, 0.0, -a],

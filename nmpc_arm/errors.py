@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
+
 
 class NmpcArmError(Exception):
     """Base class of every error raised by nmpc_arm."""
@@ -74,3 +76,13 @@ class SensorError(NmpcArmError, RuntimeError):
 
 class InfeasibleSettingsError(NmpcArmError, ValueError):
     """Controller settings that cannot be satisfied (e.g. a slew limit too small to move at all)."""
+
+
+def check_vector(name: str, value, size: int) -> np.ndarray:
+    """value as a float copy of shape (size,); raises ShapeError / NonFiniteError (naming it) otherwise."""
+    a = np.array(value, dtype=float, copy=True)
+    if a.shape != (size,):
+        raise ShapeError(name, a.shape, (size,))
+    if not np.all(np.isfinite(a)):
+        raise NonFiniteError(name, a)
+    return a

@@ -34,7 +34,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pinocchio as pin
 
-from .errors import NonFiniteError, ParameterError, ShapeError
+from .errors import NonFiniteError, ParameterError, check_vector
 from .kinematics import EE_FRAME
 from .params import ArmParams
 from .pneumatics import ArmPneumatics
@@ -68,14 +68,6 @@ class PlantConfig:
             raise ParameterError("pressure_loop", self.pressure_loop, "a PressureLoopConfig", "PlantConfig")
 
 
-def check_vector(name: str, value, size: int) -> np.ndarray:
-    """value as a float copy of shape (size,); ShapeError / NonFiniteError otherwise."""
-    a = np.array(value, dtype=float, copy=True)
-    if a.shape != (size,):
-        raise ShapeError(name, a.shape, (size,))
-    if not np.all(np.isfinite(a)):
-        raise NonFiniteError(name, a)
-    return a
 
 
 class Plant:

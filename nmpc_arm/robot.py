@@ -26,9 +26,9 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from .errors import ParameterError, PressureLimitError
+from .errors import ParameterError, PressureLimitError, check_vector
 from .params import ArmParams
-from .plant import Plant, PlantConfig, check_vector
+from .plant import Plant, PlantConfig
 from .pneumatics import ArmPneumatics
 from .sensors import SensorConfig, Sensors, default_sensor_config
 from .signals import Reading

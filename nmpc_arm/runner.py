@@ -35,9 +35,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .control.base import Controller, check_estimate, check_goal
-from .errors import NmpcArmError, ParameterError, SensorError, ShapeError
+from .errors import NmpcArmError, ParameterError, SensorError, ShapeError, check_vector
 from .params import ArmParams
-from .plant import PlantConfig, check_vector
+from .plant import PlantConfig
 from .robot import Robot, SimulatedRobot, SupportsPayload, SupportsReadingsLog, SupportsTruth, check_command
 from .runlog import RunLog
 from .sensors import SensorConfig

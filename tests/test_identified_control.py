@@ -35,7 +35,8 @@ def assert_within_limits(log, params):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("make", [lambda p: DecoupledLinearMpc(p), lambda p: CoupledNmpc(p)], ids=["four-state", "nmpc"])
+@pytest.mark.parametrize("make", [lambda p: DecoupledLinearMpc(p), lambda p: CoupledNmpc(p)],
+                         ids=["four-state", "nmpc"])
 def test_grub_controller_from_identified_params_reaches_30_degrees(make):
     truth = grub()
     goal = math.radians(30.0)

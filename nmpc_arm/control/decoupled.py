@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pinocchio as pin
 
-from ..errors import NonFiniteError, ParameterError, ShapeError
+from ..errors import ParameterError, check_vector
 from ..params import ArmParams
 from ..signals import ControlStep, StateEstimate
 from .base import CommandLimits, check_estimate, check_goal, check_mpc_settings
@@ -240,12 +240,8 @@ class DecoupledMpcBase:
         """Known external joint torques tau_nm (n,) [N·m] (e.g. a disturbance observer's estimate), held
         over the horizon from the next step on and kept across reset: added to each actuated joint's
         disturbance torque (its own entry; zero by default)."""
-        tau = np.asarray(tau_nm, dtype=float).reshape(-1)
-        if tau.shape != (self.params.n_joints,):
-            raise ShapeError("tau_nm", tau.shape, (self.params.n_joints,))
-        if not np.all(np.isfinite(tau)):
-            raise NonFiniteError("tau_nm", tau)
-        self._disturbance = tau.copy()
+        tau = check_vector("tau_nm", tau_nm, self.params.n_joints)
+        self._disturbance = tau
 
     # ------------------------------------------------------------------ protocol
     def reset(self, estimate: StateEstimate, u_prev_kpa: np.ndarray | None = None) -> None:

@@ -36,7 +36,7 @@ import casadi as ca
 import numpy as np
 
 from ..dynamics import ArmDynamics
-from ..errors import NonFiniteError, ParameterError, ShapeError
+from ..errors import ParameterError, check_vector
 from ..params import ArmParams
 from ..signals import ControlStep, StateEstimate
 from .base import CommandLimits, check_estimate, check_goal, check_mpc_settings
@@ -352,12 +352,8 @@ class CoupledNmpc:
     def set_disturbance(self, tau_nm: np.ndarray) -> None:
         """Known external joint torques tau_nm (n,) [N·m] (e.g. a disturbance observer's estimate) in the
         model from the next step on (the NLP parameter tau_ext; zero by default, kept across reset)."""
-        tau = np.asarray(tau_nm, dtype=float).reshape(-1)
-        if tau.shape != (self.params.n_joints,):
-            raise ShapeError("tau_nm", tau.shape, (self.params.n_joints,))
-        if not np.all(np.isfinite(tau)):
-            raise NonFiniteError("tau_nm", tau)
-        self._tau_ext = tau.copy()
+        tau = check_vector("tau_nm", tau_nm, self.params.n_joints)
+        self._tau_ext = tau
 
     def _stage_function(self, codegen: bool, cache_dir: str | None):
         """The per-node stage Jacobian, compiled when asked (nmpc_arm.codegen.CompileResult)."""

@@ -40,7 +40,7 @@ import casadi as ca
 import numpy as np
 
 from ..codegen import OPT_LEVELS, CompileResult, compile_function
-from ..errors import NmpcArmError, NonFiniteError, ParameterError, ShapeError
+from ..errors import NmpcArmError, NonFiniteError, ParameterError, ShapeError, check_vector
 from ..params import ArmParams
 from ..pneumatics import ArmPneumatics
 from ..signals import ControlStep, StateEstimate
@@ -365,11 +365,7 @@ class RealtimeNmpc:
         the model: rnea(q, v, a) − τ_pneu − tau_ext = 0 over the whole horizon. It enters the linearisation,
         so it takes effect from the next preparation phase (the QP already prepared for this step keeps
         the previous value: one control period later, 3.3 ms at 300 Hz)."""
-        tau = np.asarray(tau_nm, dtype=float).reshape(-1)
-        if tau.shape != (self.n,):
-            raise ShapeError("tau_nm", tau.shape, (self.n,))
-        if not np.all(np.isfinite(tau)):
-            raise NonFiniteError("tau_nm", tau)
+        tau = check_vector("tau_nm", tau_nm, self.n)
         self._io["tau_ext"][:] = tau
 
     # ------------------------------------------------------------------ protocol
