@@ -38,5 +38,23 @@ def run(args: argparse.Namespace) -> int:
     print(f"end effector at q=0: {np.round(ee, 4).tolist()} m")
     g0 = pin.computeGeneralizedGravity(model, data, q0)
     print(f"gravity torque at q=0: {np.round(g0, 4).tolist()} N m")
-    write_results(args.json, {"ee_position_m": ee, "gravity_nm": g0}, args.params, args.seed)
+    # Self-check: the CasADi dynamics the controllers use against Pinocchio, at random states.
+    from ..dynamics import casadi_aba, casadi_rnea
+
+    aba, rnea = casadi_aba(model), casadi_rnea(model)
+    rng = np.random.default_rng(args.seed)
+    lo, hi = params.q_limits_rad
+    err_aba = err_rnea = 0.0
+    for _ in range(20):
+        q, v, x = rng.uniform(lo, hi), rng.normal(0.0, 1.0, model.nv), rng.normal(0.0, 1.0, model.nv)
+        d_aba = np.asarray(aba(q, v, x)).ravel() - pin.aba(model, data, q, v, x)
+        d_rnea = np.asarray(rnea(q, v, x)).ravel() - pin.rnea(model, data, q, v, x)
+        err_aba, err_rnea = max(err_aba, float(np.abs(d_aba).max())), max(err_rnea, float(np.abs(d_rnea).max()))
+    ok = err_aba < 1e-9 and err_rnea < 1e-9
+    print(f"CasADi vs Pinocchio at 20 random states: ABA {err_aba:.1e} rad/s2, RNEA {err_rnea:.1e} N m "
+          f"-> {'ok' if ok else 'MISMATCH'}")
+    write_results(args.json, {"ee_position_m": ee, "gravity_nm": g0, "aba_max_error": err_aba,
+                              "rnea_max_error": err_rnea, "dynamics_check_ok": ok}, args.params, args.seed)
+    if not ok:
+        return 1
     return 0
