@@ -11,9 +11,10 @@ import pinocchio as pin
 import pytest
 
 from nmpc_arm import cli
+from nmpc_arm.commands.compare import controller_columns
 from nmpc_arm.errors import ParameterError
 from nmpc_arm.experiments import plots, report
-from nmpc_arm.experiments.compare import CompareConfig, run_compare
+from nmpc_arm.experiments.compare import CompareConfig, controller_kind, run_compare
 from nmpc_arm.experiments.multi_step import MultiStepConfig, run_multi_step
 from nmpc_arm.experiments.pick_place import PickPlaceConfig, run_pick_place
 from nmpc_arm.experiments.repeatability import RepeatabilityConfig, run_repeatability
@@ -144,22 +145,86 @@ def test_pick_place_short(tmp_path, arm):
     assert png.exists()
 
 
-def test_compare_structure_table_and_plots(tmp_path, arm):
-    """The comparison's structure on two fast controllers (the demo's coupled NMPC runs in make demo)."""
+def _tiny_compare(controllers, **kw) -> CompareConfig:
+    return CompareConfig(controllers=controllers, multi_step_s=0.6, trials=2, hold_s=0.4, pick_trials=1,
+                         sweep_kg=(0.0,), pick_approach_s=0.4, pick_carry_s=0.4, **kw)
+
+
+def test_compare_columns_json_shape_table_and_plots(tmp_path, arm):
+    """Three fast decoupled controllers as columns: DESIGN's {"decoupled", "coupled"} keys (the named
+    decoupled one, no coupled one compared) plus by_controller with all three, in order."""
     true, model = arm
-    config = CompareConfig(decoupled="four-state", coupled="four-state-gff", multi_step_s=0.6, trials=2,
-                           hold_s=0.4, pick_trials=1, sweep_kg=(0.0,), pick_approach_s=0.4, pick_carry_s=0.4)
-    payload, table = run_compare(config, true, model, out_dir=tmp_path)
+    names = ("four-state", "four-state-gff", "four-state-do")
+    payload, table = run_compare(_tiny_compare(names, decoupled="four-state-gff"), true, model, out_dir=tmp_path)
     doc = _roundtrip(tmp_path, payload)
-    for side in ("decoupled", "coupled"):
-        s = doc[side]
+    assert list(doc["by_controller"]) == list(names) and doc["controllers"] == list(names)
+    assert payload["decoupled"] is payload["by_controller"]["four-state-gff"]
+    assert doc["decoupled"]["controller"] == "four-state-gff" and doc["coupled"] is None
+    for name, s in doc["by_controller"].items():
+        assert s["controller"] == name and s["kind"] == "decoupled"
         assert {"multi_step", "gravity_poses", "repeatability", "pick_place", "solve_time"} <= s.keys()
         assert {"controller", "poses"} <= s["repeatability"].keys()
         assert s["pick_place"]["placed"] <= s["pick_place"]["trials"]
         assert 0.0 < s["solve_time"]["mean_ms"] <= s["solve_time"]["max_ms"]
     for name in ("compare.md", "multi_step.png", "repeatability.png", "pick_place.png", "solve_times.png"):
         assert (tmp_path / name).stat().st_size > 0, name
-    assert "decoupled (four-state)" in table and "coupled (four-state-gff)" in table
+    header, rule, *rows = table.splitlines()
+    assert header == "| figure | " + " | ".join(f"decoupled ({n})" for n in names) + " |"
+    # every row has one cell per controller; the ee-error row carries each controller's own figure
+    assert all(r.count("|") == len(names) + 2 for r in rows)
+    ee_row = next(r for r in rows if r.startswith("| multi-step: end-effector error"))
+    cells = [c.strip() for c in ee_row.strip("|").split("|")]
+    assert cells[1:] == [report.fmt(doc["by_controller"][n]["multi_step"]["ee_error_cm"]) for n in names]
+
+
+def test_compare_config_defaults_kinds_and_bad_names():
+    config = CompareConfig()
+    assert config.controllers == ("four-state", "nmpc-rti", "four-state-do", "nmpc-rti-do")
+    assert (config.column("decoupled"), config.column("coupled")) == ("four-state", "nmpc-rti")
+    assert CompareConfig.full().controllers == config.controllers
+    assert [controller_kind(n) for n in CONTROLLER_NAMES] == ["decoupled", "decoupled", "decoupled", "coupled",
+                                                              "coupled", "decoupled", "coupled", "coupled"]
+    with pytest.raises(ParameterError, match="lqr"):
+        CompareConfig(controllers=("four-state", "lqr"))
+    with pytest.raises(ParameterError, match="each name once"):
+        CompareConfig(controllers=("four-state", "four-state"))
+    with pytest.raises(ParameterError, match="nmpc"):  # named as 'coupled' but not among the columns
+        CompareConfig(controllers=("four-state",), coupled="nmpc")
+    with pytest.raises(ParameterError, match="four-state-gff"):  # a decoupled MPC is not a coupled column
+        CompareConfig(controllers=("four-state", "four-state-gff"), coupled="four-state-gff")
+
+
+def test_compare_cli_columns():
+    parser = cli.build_parser()
+
+    def columns(*argv):
+        return controller_columns(parser.parse_args(["compare", *argv]))
+
+    assert columns() == ("four-state", "nmpc-rti", "four-state-do", "nmpc-rti-do")
+    assert columns("--coupled", "nmpc") == ("four-state", "nmpc")  # the old two-column comparison
+    assert columns("--decoupled", "four-state-gff", "--coupled", "nmpc") == ("four-state-gff", "nmpc")
+    assert columns("--controllers", "nmpc-rti", "two-state") == ("nmpc-rti", "two-state")
+    assert columns("--controllers", "nmpc-rti", "--decoupled", "two-state") == ("two-state", "nmpc-rti")
+
+
+@pytest.mark.slow
+def test_compare_default_columns_observer_removes_the_gravity_and_payload_offsets(arm):
+    """The demo's four columns, short runs: with the disturbance observer both MPCs hold the gravity-loaded
+    pose within 1° and carry the unknown 0.2 kg payload into the 5 cm bucket; without it, the gravity-free
+    four-state MPC is more than 3° off and the RTI NMPC misses the bucket (the author's 0.2 kg runs: 27 cm
+    and 6.5–7 cm). Thresholds are the protocols' radii, not fitted to this run."""
+    true, model = arm
+    config = CompareConfig(multi_step_s=0.5, trials=1, hold_s=3.0, pick_trials=1, sweep_kg=(),
+                           pick_approach_s=2.5, pick_carry_s=3.0)
+    payload, table = run_compare(config, true, model, seed=0)
+    by = payload["by_controller"]
+    assert payload["decoupled"] is by["four-state"] and payload["coupled"] is by["nmpc-rti"]
+    for name in ("four-state-do", "nmpc-rti-do"):
+        assert max(g["max_abs_error_deg"] for g in by[name]["gravity_poses"]) < 1.0, name
+        assert by[name]["pick_place"]["placed"] == 1, by[name]["pick_place"]
+    assert max(g["max_abs_error_deg"] for g in by["four-state"]["gravity_poses"]) > 3.0
+    assert by["nmpc-rti"]["pick_place"]["placement_error_cm"][0] > 5.0
+    assert table.splitlines()[0].count("|") == 6
 
 
 def test_cli_lists_every_experiment_subcommand():

@@ -1,9 +1,14 @@
-"""Experiment 5: the decoupled four-state MPC against the coupled NMPC on the same plant and weights.
+"""Experiment 5: decoupled and coupled MPCs, with and without a disturbance observer, on the same plant.
 
-Both controllers run: the multi-joint step (setup.MULTI_STEP_POSE_DEG), the three gravity-loaded test
+Every controller runs: the multi-joint step (setup.MULTI_STEP_POSE_DEG), the three gravity-loaded test
 poses (steady-state joint and end-effector errors, from the repeatability trials), ISO 9283
 repeatability, and pick-and-place with the nominal payload plus a payload sweep. Solve times come from
-the runner's per-step wall times of every run. ``make demo`` runs the short default.
+the runner's per-step wall times of every run. All controllers share the plant, the weights, the
+controllers' (identified) model and the seeds. ``make demo`` runs the short default.
+
+A controller is 'coupled' when it models the whole arm (the 'nmpc*' names) and 'decoupled' otherwise
+(the per-joint MPCs). The results keep DESIGN's {"decoupled", "coupled"} keys: the first controller
+of each kind (or the ones CompareConfig names), with every controller under "by_controller".
 """
 
 from __future__ import annotations
@@ -14,22 +19,35 @@ from pathlib import Path
 
 import numpy as np
 
+from ..errors import ParameterError
 from ..params import ArmParams
 from . import plots, report
 from .multi_step import MultiStepConfig, run_multi_step
 from .pick_place import PickPlaceConfig, run_pick_place
 from .repeatability import RepeatabilityConfig, run_repeatability
-from .setup import DT_CONTROL_S, MULTI_STEP_POSE_DEG, solve_time_stats
+from .setup import CONTROLLER_NAMES, DT_CONTROL_S, MULTI_STEP_POSE_DEG, progress, solve_time_stats
+
+# The demo's columns: the paper's decoupled MPC, the coupled RTI NMPC, and each with the disturbance observer.
+DEFAULT_CONTROLLERS = ("four-state", "nmpc-rti", "four-state-do", "nmpc-rti-do")
+KINDS = ("decoupled", "coupled")
+
+
+def controller_kind(name: str) -> str:
+    """'coupled' for the whole-arm NMPCs ('nmpc', 'nmpc-rti' and their '-do' variants), else 'decoupled'."""
+    return "coupled" if name.startswith("nmpc") else "decoupled"
 
 
 @dataclass(frozen=True)
 class CompareConfig:
-    """decoupled, coupled: controller names; multi_step_s [s]; trials, hold_s [s] of repeatability;
-    pick_trials at payload_kg [kg]; sweep_kg, sweep_trials: the payload sweep; pick_approach_s,
-    pick_carry_s [s]; oracle: controllers see the true state (default: the real estimators)."""
+    """controllers: names (setup.CONTROLLER_NAMES), one table column each, in this order; decoupled,
+    coupled: the controllers the results' "decoupled"/"coupled" keys report (None: the first of that
+    kind in controllers); multi_step_s [s]; trials, hold_s [s] of repeatability; pick_trials at
+    payload_kg [kg]; sweep_kg, sweep_trials: the payload sweep; pick_approach_s, pick_carry_s [s];
+    oracle: controllers see the true state (default: the real estimators)."""
 
-    decoupled: str = "four-state"
-    coupled: str = "nmpc-rti"
+    controllers: tuple[str, ...] = DEFAULT_CONTROLLERS
+    decoupled: str | None = None
+    coupled: str | None = None
     multi_step_s: float = 2.5
     trials: int = 2
     hold_s: float = 2.5
@@ -41,10 +59,37 @@ class CompareConfig:
     pick_carry_s: float = 2.5
     oracle: bool = False
 
+    def __post_init__(self) -> None:
+        names = tuple(self.controllers)
+        if not names:
+            raise ParameterError("controllers", names, "at least one controller name", "CompareConfig")
+        for name in names:
+            if name not in CONTROLLER_NAMES:
+                raise ParameterError("controllers", name, f"one of {CONTROLLER_NAMES}", "CompareConfig")
+        if len(set(names)) != len(names):
+            raise ParameterError("controllers", names, "each name once", "CompareConfig")
+        for kind in KINDS:
+            chosen = getattr(self, kind)
+            if chosen is None:
+                continue
+            if chosen not in names:
+                raise ParameterError(kind, chosen, f"one of the compared controllers {names}", "CompareConfig")
+            if controller_kind(chosen) != kind:
+                raise ParameterError(kind, chosen, f"a {kind} controller (coupled = the 'nmpc*' names)",
+                                     "CompareConfig")
+        object.__setattr__(self, "controllers", names)
+
+    def column(self, kind: str) -> str | None:
+        """The controller the results' `kind` key ('decoupled' or 'coupled') reports, None if none is compared."""
+        chosen = getattr(self, kind)
+        return chosen if chosen is not None else next((n for n in self.controllers if controller_kind(n) == kind),
+                                                      None)
+
     @staticmethod
-    def full(decoupled: str = "four-state", coupled: str = "nmpc-rti") -> CompareConfig:
-        return CompareConfig(decoupled=decoupled, coupled=coupled, multi_step_s=6.0, trials=10, hold_s=6.0,
-                             pick_trials=10, sweep_kg=(0.0, 0.1, 0.3, 0.5), sweep_trials=3,
+    def full(controllers: tuple[str, ...] = DEFAULT_CONTROLLERS, decoupled: str | None = None,
+             coupled: str | None = None) -> CompareConfig:
+        return CompareConfig(controllers=controllers, decoupled=decoupled, coupled=coupled, multi_step_s=6.0,
+                             trials=10, hold_s=6.0, pick_trials=10, sweep_kg=(0.0, 0.1, 0.3, 0.5), sweep_trials=3,
                              pick_approach_s=4.0, pick_carry_s=5.0)
 
 
@@ -67,6 +112,7 @@ def _side(name: str, config: CompareConfig, true_params: ArmParams, model_params
     finite = [j for j in res["joints"] if math.isfinite(j["settling_time_s"] or math.nan)]
     side = {
         "controller": name,
+        "kind": controller_kind(name),
         "multi_step": {"pose_deg": res["pose_deg"], "joints": res["joints"], "ee_error_cm": res["ee_error_cm"],
                        "max_abs_error_deg": res["max_abs_error_deg"],
                        "mean_rise_time_s": float(np.nanmean([j["rise_time_s"] for j in res["joints"]])),
@@ -88,57 +134,60 @@ def _side(name: str, config: CompareConfig, true_params: ArmParams, model_params
     return side, artefacts
 
 
+def _header(side: dict) -> str:
+    return f"{side['kind']} ({side['controller']})"
+
+
 def compare_table(payload: dict) -> str:
-    """ONE markdown table: the figures of both controllers side by side."""
-    d, c = payload["decoupled"], payload["coupled"]
-    dm, cm = d["multi_step"], c["multi_step"]
-    rows = [["multi-step: max abs. final joint error [deg]", dm["max_abs_error_deg"], cm["max_abs_error_deg"]],
-            ["multi-step: end-effector error [cm]", dm["ee_error_cm"], cm["ee_error_cm"]],
-            ["multi-step: mean rise time [s]", dm["mean_rise_time_s"], cm["mean_rise_time_s"]],
-            ["multi-step: joints settled (2 % band)", f"{dm['settled_joints']}/{len(dm['joints'])}",
-             f"{cm['settled_joints']}/{len(cm['joints'])}"]]
-    for gd, gc in zip(d["gravity_poses"], c["gravity_poses"], strict=True):
-        rows.append([f"{gd['pose']}: max abs. joint error [deg]", gd["max_abs_error_deg"], gc["max_abs_error_deg"]])
-        rows.append([f"{gd['pose']}: end-effector error (accuracy) [cm]", gd["ee_error_cm"], gc["ee_error_cm"]])
-    for rd, rc in zip(d["repeatability"]["poses"], c["repeatability"]["poses"], strict=True):
-        rows.append([f"{rd['pose']}: RP ({rd['trials']} trials) [cm]", report.fmt(rd["rp_cm"], 3),
-                     report.fmt(rc["rp_cm"], 3)])
-    for pd_, pc in zip([d["pick_place"], *d["payload_sweep"]], [c["pick_place"], *c["payload_sweep"]], strict=True):
-        m = report.fmt(pd_["payload_kg"], 2)
+    """ONE markdown table: a row per figure, a column per controller (payload["by_controller"] order)."""
+    sides = list(payload["by_controller"].values())
+    ms = [s["multi_step"] for s in sides]
+    rows = [["multi-step: max abs. final joint error [deg]", *(m["max_abs_error_deg"] for m in ms)],
+            ["multi-step: end-effector error [cm]", *(m["ee_error_cm"] for m in ms)],
+            ["multi-step: mean rise time [s]", *(m["mean_rise_time_s"] for m in ms)],
+            ["multi-step: joints settled (2 % band)", *(f"{m['settled_joints']}/{len(m['joints'])}" for m in ms)]]
+    for poses in zip(*(s["gravity_poses"] for s in sides), strict=True):
+        rows.append([f"{poses[0]['pose']}: max abs. joint error [deg]", *(g["max_abs_error_deg"] for g in poses)])
+        rows.append([f"{poses[0]['pose']}: end-effector error (accuracy) [cm]", *(g["ee_error_cm"] for g in poses)])
+    for poses in zip(*(s["repeatability"]["poses"] for s in sides), strict=True):
+        rows.append([f"{poses[0]['pose']}: RP ({poses[0]['trials']} trials) [cm]",
+                     *(report.fmt(r["rp_cm"], 3) for r in poses)])
+    for runs in zip(*([s["pick_place"], *s["payload_sweep"]] for s in sides), strict=True):
+        m = report.fmt(runs[0]["payload_kg"], 2)
         rows.append([f"pick-place {m} kg: picked / placed of trials",
-                     f"{pd_['picked']} / {pd_['placed']} of {pd_['trials']}",
-                     f"{pc['picked']} / {pc['placed']} of {pc['trials']}"])
-        rows.append([f"pick-place {m} kg: mean placement error [cm]", float(np.mean(pd_["placement_error_cm"])),
-                     float(np.mean(pc["placement_error_cm"]))])
+                     *(f"{r['picked']} / {r['placed']} of {r['trials']}" for r in runs)])
+        rows.append([f"pick-place {m} kg: mean placement error [cm]",
+                     *(float(np.mean(r["placement_error_cm"])) for r in runs)])
     for key in ("mean_ms", "p99_ms"):
-        rows.append([f"solve time {key[:-3]} [ms]", d["solve_time"][key], c["solve_time"][key]])
-    rows.append(["fallback steps", d["fallback_steps"], c["fallback_steps"]])
-    return report.markdown_table(["figure", f"decoupled ({d['controller']})", f"coupled ({c['controller']})"], rows)
+        rows.append([f"solve time {key[:-3]} [ms]", *(s["solve_time"][key] for s in sides)])
+    rows.append(["fallback steps", *(s["fallback_steps"] for s in sides)])
+    return report.markdown_table(["figure", *(_header(s) for s in sides)], rows)
 
 
 def run_compare(config: CompareConfig, true_params: ArmParams, model_params: ArmParams, seed: int = 0,
                 out_dir: str | Path | None = None) -> tuple[dict, str]:
-    """Run both controllers through every experiment; write plots and compare.md to out_dir.
-    Returns (payload {"decoupled", "coupled", "config", "period_s"}, markdown table)."""
-    d, d_art = _side(config.decoupled, config, true_params, model_params, seed)
-    c, c_art = _side(config.coupled, config, true_params, model_params, seed)
-    payload = {"decoupled": d, "coupled": c, "config": asdict(config), "period_s": DT_CONTROL_S}
+    """Run every controller of config through every experiment; write plots and compare.md to out_dir.
+    Returns (payload, markdown table); payload: {"decoupled", "coupled" (config.column's results, None
+    where no controller of that kind is compared), "by_controller" {name: results}, "controllers",
+    "config", "period_s"}."""
+    sides, arts = {}, {}
+    for k, name in enumerate(config.controllers):
+        progress(f"compare: controller {k + 1}/{len(config.controllers)}: {name} ({controller_kind(name)})")
+        sides[name], arts[name] = _side(name, config, true_params, model_params, seed)
+    payload = {**{kind: sides.get(config.column(kind)) for kind in KINDS}, "by_controller": sides,
+               "controllers": list(config.controllers), "config": asdict(config), "period_s": DT_CONTROL_S}
     table = compare_table(payload)
     if out_dir is not None:
         out = Path(out_dir)
-        names = (config.decoupled, config.coupled)
-        arts = (d_art, c_art)
-        plots.plot_multi_step({n: a["multi_step_log"] for n, a in zip(names, arts, strict=True)},
-                              out / "multi_step.png")
-        plots.plot_repeatability({n: a["repeatability"] for n, a in zip(names, arts, strict=True)},
-                                 out / "repeatability.png")
-        if d_art["pick_log"] is not None:
-            pp = d_art["pick_place"]
-            plots.plot_pick_place({n: a["pick_log"] for n, a in zip(names, arts, strict=True)}, true_params,
-                                  pp["pick_point_m"], pp["place_point_m"], pp["config"]["bucket_radius_cm"],
-                                  out / "pick_place.png")
-        plots.plot_solve_times({n: a["solve"] for n, a in zip(names, arts, strict=True)}, out / "solve_times.png",
-                               DT_CONTROL_S)
+        plots.plot_multi_step({n: a["multi_step_log"] for n, a in arts.items()}, out / "multi_step.png")
+        plots.plot_repeatability({n: a["repeatability"] for n, a in arts.items()}, out / "repeatability.png")
+        first = arts[config.controllers[0]]
+        if first["pick_log"] is not None:
+            pp = first["pick_place"]
+            plots.plot_pick_place({n: a["pick_log"] for n, a in arts.items()}, true_params, pp["pick_point_m"],
+                                  pp["place_point_m"], pp["config"]["bucket_radius_cm"], out / "pick_place.png")
+        plots.plot_solve_times({n: a["solve"] for n, a in arts.items()}, out / "solve_times.png", DT_CONTROL_S)
         out.mkdir(parents=True, exist_ok=True)
-        (out / "compare.md").write_text(f"# Decoupled vs coupled MPC\n\n{table}\n")
+        (out / "compare.md").write_text(f"# Decoupled and coupled MPC, with and without a disturbance observer\n\n"
+                                        f"{table}\n")
     return payload, table

@@ -109,13 +109,14 @@ def plot_pick_place(logs: Mapping[str, RunLog], params: ArmParams, pick_m: Seque
 
 
 def plot_solve_times(solve_times_s: Mapping[str, np.ndarray], path: str | Path, period_s: float) -> Path:
-    """Histogram of per-step solve times [ms] per controller, with the control period marked."""
+    """Histogram (outlines, so several controllers stay readable) of per-step solve times [ms] per
+    controller, with the control period marked."""
     plt, fig, axes = _figure(1, 1, (8.0, 3.5))
     ax = axes[0, 0]
     for name, s in solve_times_s.items():
         ms = 1e3 * np.asarray(s)
         ax.hist(ms, bins=np.logspace(np.log10(max(ms.min(), 1e-3)), np.log10(ms.max() * 1.01 + 1e-9), 40),
-                alpha=0.6, label=name)
+                histtype="step", lw=1.4, label=name)
     ax.axvline(1e3 * period_s, color="k", ls="--", lw=0.8, label="control period")
     ax.set_xscale("log")
     ax.set_xlabel("solve time per control step [ms]")
