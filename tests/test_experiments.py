@@ -238,3 +238,17 @@ def test_cli_lists_every_experiment_subcommand():
 def test_cli_rejects_bad_controller_name(capsys):
     assert cli.main(["compare", "--coupled", "lqr"]) == 2
     assert "lqr" in capsys.readouterr().err
+
+
+def test_two_state_overshoots_far_more_than_four_state_under_aggressive_tuning():
+    """The paper's Table 1 contrast, on the grub's 30° steps through the real estimator: with the angle
+    weight raised to Q = 1000 (10× the default), the two-state MPC, blind to the pressure lag, overshoots
+    more than twice as much as the four-state MPC (measured 19.1 % vs 8.6 %, seed 0) and above 10 %. With
+    the default Q neither overshoots noticeably (docs/experiments.md)."""
+    p = grub()
+    config = StepSeriesConfig(controllers=("two-state", "four-state"), goals_deg=(30.0, 60.0, 30.0, 0.0),
+                              hold_s=2.0, q_weight=1000.0)
+    payload, _ = run_step_series(config, p, model_params("identified", p)[0], seed=0)
+    two = payload["by_controller"]["two-state"]["mean"]["overshoot_pct"]
+    four = payload["by_controller"]["four-state"]["mean"]["overshoot_pct"]
+    assert two > 10.0 and two > 1.8 * four, (two, four)

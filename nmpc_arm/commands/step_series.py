@@ -10,8 +10,10 @@ DEFAULT = ("two-state", "four-state", "nmpc")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    add_experiment_parser(sub, "step-series", "grub 30° step series: rise, settling, overshoot (Table 1)", run,
-                          DEFAULT, params_default="grub")
+    p = add_experiment_parser(sub, "step-series", "grub 30° step series: rise, settling, overshoot (Table 1)",
+                              run, DEFAULT, params_default="grub")
+    p.add_argument("--q-weight", type=float, default=None,
+                   help="angle weight Q of the shared MPC cost [1/rad²] (default: MpcWeights' value)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -20,7 +22,7 @@ def run(args: argparse.Namespace) -> int:
     from ..experiments.step_series import StepSeriesConfig, run_step_series
 
     true_params, model, desc = resolve_run(args)
-    config = experiment_config(args, StepSeriesConfig, tuple(args.controller or DEFAULT))
+    config = experiment_config(args, StepSeriesConfig, tuple(args.controller or DEFAULT), q_weight=args.q_weight)
     payload, logs = run_step_series(config, true_params, model, args.seed)
     return finish_experiment(args, payload, desc, report.step_series_table,
                              lambda out: plots.plot_step_series(logs, out / "step_series.png"))

@@ -7,6 +7,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from ..control.weights import MpcWeights
 from ..params import ArmParams
 from ..runlog import RunLog
 from ..runner import GoalSchedule
@@ -21,12 +22,15 @@ PAPER_TABLE1 = {"two-state": (1.319, 2.985, 24.4), "four-state": (1.360, 2.592, 
 @dataclass(frozen=True)
 class StepSeriesConfig:
     """controllers: names (setup.CONTROLLER_NAMES); goals_deg: successive goals from 0 [deg];
-    hold_s: time each goal is held [s] (the paper: 10 s); oracle: controller sees the true state."""
+    hold_s: time each goal is held [s] (the paper: 10 s); oracle: controller sees the true state;
+    q_weight: the angle weight Q of the shared MpcWeights for every controller (None: the default), to
+    study how aggressive tuning changes the two-state/four-state contrast."""
 
     controllers: tuple[str, ...] = ("two-state", "four-state", "nmpc")
     goals_deg: tuple[float, ...] = SHORT_SEQUENCE_DEG
     hold_s: float = 4.0
     oracle: bool = False
+    q_weight: float | None = None
 
     @staticmethod
     def full(controllers: tuple[str, ...] = ("two-state", "four-state", "nmpc")) -> StepSeriesConfig:
@@ -72,7 +76,8 @@ def run_step_series(config: StepSeriesConfig, true_params: ArmParams, model_para
     by, logs = {}, {}
     for name in config.controllers:
         progress(f"step-series: {name}, {len(config.goals_deg)} steps of {config.hold_s:g} s")
-        ctrl = make_controller(name, model_params)
+        weights = MpcWeights() if config.q_weight is None else MpcWeights(q_weight=config.q_weight)
+        ctrl = make_controller(name, model_params, weights)
         log = run_trial(true_params, ctrl, TrialSpec(goals, duration, seed=seed, oracle=config.oracle))
         steps = step_table(log, config.hold_s, config.goals_deg)
         by[name] = {"controller": name, "steps": steps, "mean": mean_figures(steps),
