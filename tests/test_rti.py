@@ -5,6 +5,8 @@ import warnings
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from nmpc_arm.control.rti import RealtimeNmpc, RtiOptions
 from nmpc_arm.dynamics import ArmDynamics
@@ -280,3 +282,31 @@ def test_known_disturbance_gives_the_coupled_nmpc_solution_with_that_disturbance
     assert np.abs(undisturbed.x_pred[:, :6] - out.x_pred[:, :6]).max() > 3e-3
     with pytest.raises(ValueError, match="tau_nm"):
         rti.set_disturbance(np.zeros(3))
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    q=st.lists(st.floats(-1.5, 1.5), min_size=6, max_size=6),
+    v=st.lists(st.floats(-5.0, 5.0), min_size=6, max_size=6),
+    p=st.lists(st.floats(0.0, 172.4), min_size=10, max_size=10),
+    u_prev=st.lists(st.floats(-20.0, 140.0), min_size=10, max_size=10),
+    goal_frac=st.lists(st.floats(0.0, 1.0), min_size=5, max_size=5),
+    steps=st.integers(1, 3),
+)
+def test_any_state_and_goal_give_finite_in_limit_commands(arm, first_build, q, v, p, u_prev, goal_frac, steps):
+    """Whatever the state (even far outside the joint limits) and goal: every command is finite, inside the
+    pressure box and within the slew limit of the previous one (the first against u_prev clipped)."""
+    ctl = first_build  # one compiled controller (session fixture) reused by every example
+    lim = ctl.limits
+    lo, hi = arm.q_limits_rad
+    idx = list(arm.actuated_indices)
+    goal = lo[idx] + np.asarray(goal_frac) * (hi[idx] - lo[idx])
+    est = StateEstimate(0.0, np.array(q), np.array(v), np.array(p))
+    ctl.reset(est, u_prev_kpa=np.array(u_prev))
+    prev = np.clip(u_prev, lim.p_min_kpa, lim.p_max_kpa)
+    for k in range(steps):
+        r = ctl.step(k / 300.0, est, goal)
+        assert np.all(np.isfinite(r.u_kpa))
+        assert np.all(r.u_kpa >= lim.p_min_kpa) and np.all(r.u_kpa <= lim.p_max_kpa)
+        assert np.all(np.abs(r.u_kpa - prev) <= lim.slew_per_step_kpa + 1e-9)
+        prev = r.u_kpa
