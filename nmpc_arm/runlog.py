@@ -12,6 +12,9 @@ Per controller tick (T ticks, at t_s; n joints, na actuated, nb = 2·na bladders
     p_meas_kpa (T, nb)                  latest pressure reading delivered by the tick (NaN: none yet)
     status (T,) str, solve_time_s (T,) [s] (wall time measured by the runner), iterations (T,) int,
     fallback_used (T,) bool             controller step info
+    info_<key> (T, ...)                 every numeric entry of ControlStep.info (e.g. info_latency_s,
+                                        info_qp_s of the RTI, info_disturbance_nm (T, n) of the -do wrappers);
+                                        NaN on ticks without it
     payload_kg (T,) [kg]                payload carried at the tick
     limit_violations (T,) int           cumulative command entries outside [p_min, p_max]
 Raw sensor streams (each reading; empty when the sensor is off):

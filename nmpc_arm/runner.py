@@ -141,6 +141,31 @@ class _Progress:
             )
 
 
+def info_arrays(infos: Sequence[dict]) -> dict[str, np.ndarray]:
+    """ControlStep.info entries as log arrays 'info_<key>' (T, ...): every key whose values are numbers or
+    numeric arrays of one shape; ticks without the key get NaN. Other entries (text, nested) are skipped."""
+    out: dict[str, np.ndarray] = {}
+    keys = {k for info in infos for k in info}
+    for key in sorted(keys):
+        vals = [info.get(key) for info in infos]
+        arrays = []
+        for v in vals:
+            if v is None:
+                arrays.append(None)
+                continue
+            a = np.asarray(v)
+            if a.dtype.kind not in "biuf":
+                arrays = []
+                break
+            arrays.append(a.astype(float))
+        shapes = {a.shape for a in arrays if a is not None}
+        if not arrays or len(shapes) != 1:
+            continue
+        shape = shapes.pop()
+        out[f"info_{key}"] = np.stack([a if a is not None else np.full(shape, np.nan) for a in arrays])
+    return out
+
+
 def run_closed_loop(
     params: ArmParams,
     controller: Controller,
@@ -254,6 +279,7 @@ def run_robot_loop(
         "limit_violations": np.zeros(ticks, dtype=np.int64),
     }
     status: list[str] = []
+    infos: list[dict] = []
     polled: list[tuple[float, object]] = []  # (poll time, reading): the log of a robot without readings_log
 
     def poll() -> list:
@@ -328,6 +354,7 @@ def run_robot_loop(
             step.fallback_used,
         )
         status.append(str(step.status))
+        infos.append(step.info)
 
         # Until the next tick: each action at its time, unless that time falls on the next tick
         # (then it acts after the next controller step, as on a fixed step grid).
@@ -361,6 +388,7 @@ def run_robot_loop(
     log.update(
         {
             "status": np.array(status, dtype=str),
+            **info_arrays(infos),
             "pressure_t_s": np.array([r.t_s for r in pr]),
             "pressure_kpa": np.array([r.p_kpa for r in pr]).reshape(len(pr), nb),
             "mocap_t_s": np.array([r.t_s for _, r in mc]),

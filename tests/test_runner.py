@@ -177,3 +177,15 @@ def test_open_loop_controller_respects_limits():
     slew = params.joints[0].slew_kpa_per_s / 300.0
     assert np.max(np.abs(np.diff(log["u_cmd_kpa"], axis=0))) <= slew + 1e-9
     assert log["u_cmd_kpa"][-1] == pytest.approx([117.2, 30.0])
+
+
+def test_numeric_controller_info_is_logged_per_tick():
+    """ControlStep.info's numeric entries become info_<key> arrays (T, ...); text entries are skipped and
+    ticks without a key are NaN (runner.info_arrays)."""
+    from nmpc_arm.runner import info_arrays
+
+    infos = [{"qp_s": 0.001, "tau": np.array([1.0, 2.0]), "note": "x"}, {"qp_s": 0.002}]
+    out = info_arrays(infos)
+    assert set(out) == {"info_qp_s", "info_tau"}
+    np.testing.assert_array_equal(out["info_qp_s"], [0.001, 0.002])
+    assert out["info_tau"].shape == (2, 2) and np.isnan(out["info_tau"][1]).all()
