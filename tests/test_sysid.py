@@ -154,3 +154,81 @@ def test_cli_writes_loadable_params_report_and_json(tmp_path):
     loaded = load_params(doc["params_file"])
     assert loaded.joints[0].gamma0_nm_per_kpa == pytest.approx(0.1, rel=0.01)
     assert (tmp_path / "sysid_fit.png").stat().st_size > 0 and "| grub |" in (tmp_path / "sysid_report.md").read_text()
+
+
+# --------------------------------------------------------------------------- through the runner (plant='runner')
+
+
+def test_schedule_controller_plays_rows_through_enforce():
+    """Row k at tick k (time-indexed from reset), each through CommandLimits.enforce: a row within the slew
+    box passes unchanged, a jump is clipped to u_prev ± slew·dt, the last row is held after the end."""
+    from nmpc_arm.control.base import CommandLimits, Controller
+    from nmpc_arm.signals import StateEstimate
+    from nmpc_arm.sysid import ScheduleController
+
+    params = grub()
+    lim = CommandLimits.of(params, DT)
+    pd = np.array([[0.0, 0.0], [0.5, 0.2], [100.0, 0.0]])
+    ctrl = ScheduleController(params, pd, dt_s=DT)
+    assert isinstance(ctrl, Controller)
+    est = StateEstimate(2.0, np.zeros(1), np.zeros(1), np.zeros(2))
+    ctrl.reset(est, np.zeros(2))
+    out = [ctrl.step(2.0 + k * DT, est, np.zeros(1)).u_kpa for k in range(5)]
+    np.testing.assert_allclose(out[1], pd[1], atol=1e-12)
+    np.testing.assert_allclose(out[2], pd[1] + [lim.slew_per_step_kpa[0], -min(0.2, lim.slew_per_step_kpa[1])],
+                               atol=1e-12)
+    assert out[4][0] == pytest.approx(min(100.0, pd[1, 0] + 3 * lim.slew_per_step_kpa[0]), abs=1e-9)
+    with pytest.raises(ShapeError, match="pd_kpa"):
+        ScheduleController(params, np.zeros((3, 4)))
+
+
+@pytest.fixture(scope="module")
+def grub_run_short():
+    from nmpc_arm.sysid import run_loop
+
+    return run_loop(grub(), excitation(grub(), 4.0, DT, kind="mixed", seed=5), DT, seed=5)
+
+
+def test_accel_smoother_recovers_true_angle(grub_run_short):
+    """The kinematic smoother of the raw accelerometer stream (0.05 m/s² noise ≈ 0.29° per reading) against the
+    simulator's true angle: RMS < 0.1°, worst < 0.3° (measured 0.03°, 0.1°); the closed-form gravity angle
+    (atan2, no motion removal, what the kinematic estimator reads) is off by > 10° (r·q̈ exceeds g)."""
+    from nmpc_arm.sysid.loop import accel_angles
+
+    run = grub_run_short
+    t, q = accel_angles(grub(), run)
+    q_true = np.interp(t, run["t_s"], run["q_true_rad"][:, 0])
+    err = np.degrees(q[:, 0] - q_true)
+    assert np.sqrt(np.mean(err**2)) < 0.1 and np.abs(err).max() < 0.3
+    assert np.degrees(np.abs(run["q_est_rad"][:, 0] - run["q_true_rad"][:, 0]).max()) > 10.0
+
+
+def test_experiment_from_runlog_uses_lab_signals(grub_run_short):
+    """pd = the logged commands; p = the raw pressure stream at the ticks (error vs truth ≈ the 0.3 kPa sensor
+    noise: std in 0.2..0.4 kPa, |mean| < 0.05 kPa); bad option names raise ParameterError."""
+    from nmpc_arm.errors import ParameterError
+    from nmpc_arm.sysid import experiment_from_runlog
+
+    run = grub_run_short
+    log = experiment_from_runlog(grub(), run)
+    np.testing.assert_array_equal(log.pd_kpa, run["u_cmd_kpa"])
+    err = log.p_kpa - run["p_true_kpa"]
+    assert np.all(np.abs(err.mean(axis=0)) < 0.05) and np.all((0.2 < err.std(axis=0)) & (err.std(axis=0) < 0.4))
+    with pytest.raises(ParameterError, match="angles"):
+        experiment_from_runlog(grub(), run, angles="filtered")
+    with pytest.raises(ParameterError, match="noise"):
+        excite_and_log(grub(), 2.0, noise=SensorNoise(), plant="runner")
+
+
+@pytest.mark.slow
+def test_grub_through_runner_default_sensors_within_3pct():
+    """The real loop (runner, default sensors: pressure 0.3 kPa, accelerometers 0.05 m/s²), fitted on commands,
+    the raw pressure stream and the smoothed accelerometer angle, 40 s: every estimate within 3 %. Measured
+    worst error over seeds 0, 1, 2: 2.06, 0.71, 0.12 % (seed 0 here; the common scale of γ, k, kd is the weakly
+    observed direction, docs/sysid.md)."""
+    truth = grub()
+    result = identify(truth, excite_and_log(truth, 40.0, seed=0, plant="runner"))
+    rows = result.table(truth)
+    assert len(rows) == 9
+    for row in rows:
+        assert abs(row["rel_error_pct"]) < 3.0, row

@@ -122,12 +122,26 @@ def run_plant(params: ArmParams, pd_kpa: np.ndarray, dt_s: float, *, noise: Sens
     return ExperimentLog(np.arange(len(pd)) * dt_s, q, p, pd)
 
 
+PLANTS = ("runner", "plant", "ideal")
+
+
 def excite_and_log(params: ArmParams, seconds: float, *, dt_s: float = 1.0 / 300.0, noise: SensorNoise = NOISE_OFF,
-                   seed: int = 0, plant: str = "plant") -> ExperimentLog:
+                   seed: int = 0, plant: str = "plant", sensors=None, angles: str = "raw") -> ExperimentLog:
     """The standard experiment: 'mixed' excitation on every actuated joint at once (after a per-joint
-    step section for the arm), run on the plant ('plant': nmpc_arm.plant; 'ideal': simulate.simulate_log)."""
+    step section for the arm), run on
+    - 'runner': runner.run_closed_loop with a loop.ScheduleController, the simulated sensors `sensors`
+      (None: sensors.default_sensor_config) and a kinematic estimator; the log is what a lab has
+      (loop.experiment_from_runlog with `angles`); `noise` must stay NOISE_OFF (the sensors' own noise applies);
+    - 'plant': nmpc_arm.plant driven directly, with Gaussian `noise` on q and p;
+    - 'ideal': simulate.simulate_log (the model class itself), with `noise`."""
+    from ..errors import ParameterError
     from .simulate import simulate_log
 
+    if plant not in PLANTS:
+        raise ParameterError("plant", plant, f"one of {PLANTS}", "excite_and_log")
+    if plant == "runner" and noise != NOISE_OFF:
+        raise ParameterError("noise", noise, "NOISE_OFF with plant='runner' (set the sensors' noise via sensors=)",
+                             "excite_and_log")
     if len(params.actuated_indices) > 1:
         per = seconds / 3 / len(params.actuated_indices)
         parts = [excitation(params, per, dt_s, kind="steps", joints=(i,), seed=seed + 10 + i)
@@ -143,4 +157,15 @@ def excite_and_log(params: ArmParams, seconds: float, *, dt_s: float = 1.0 / 300
     pd = slew_limit(pd, dt_s, pn.slew_kpa_per_s(), start_kpa=pn.pressure_limits_kpa()[0])
     if plant == "ideal":
         return simulate_log(params, pd, dt_s, noise=noise, seed=seed)
+    if plant == "runner":
+        from ..sensors import default_sensor_config
+        from .loop import experiment_from_runlog, run_loop
+
+        sensors = default_sensor_config(params) if sensors is None else sensors
+        run = run_loop(params, pd, dt_s, seed=seed, sensors=sensors)
+        acc = sensors.accel
+        kw = {} if acc is None else {"accel_frame": acc.frame or f"link{params.n_joints}",
+                                     "accel_position_m": acc.offset_m,
+                                     "accel_noise_m_s2": max(acc.noise_m_s2, 1e-3)}
+        return experiment_from_runlog(params, run, angles=angles, **kw)
     return run_plant(params, pd, dt_s, noise=noise, seed=seed)

@@ -80,6 +80,18 @@ def default_estimator(params: ArmParams, sensors):
     raise ParameterError("sensors", sensors, "motion capture or accelerometers for the joint angles", "run_loop")
 
 
+def sensors_without_noise(sensors):
+    """The same SensorConfig with every noise std and the mocap dropout set to 0 (latency kept)."""
+    from dataclasses import replace
+
+    return replace(
+        sensors,
+        pressure=None if sensors.pressure is None else replace(sensors.pressure, noise_kpa=0.0),
+        mocap=None if sensors.mocap is None else replace(sensors.mocap, noise_rad=0.0, dropout_prob=0.0),
+        accel=None if sensors.accel is None else replace(sensors.accel, noise_m_s2=0.0),
+    )
+
+
 def run_loop(params: ArmParams, pd_kpa: np.ndarray, dt_s: float = 1.0 / 300.0, *, seed: int = 0,
              sensors=None, plant_config=None, estimator=None):
     """Play pd_kpa (N, 2·na) [kPa], one row per tick of dt_s [s], through runner.run_closed_loop on the true
@@ -188,10 +200,12 @@ def accel_angles(params: ArmParams, run, *, frame: str = "link1",
 
 def experiment_from_runlog(params: ArmParams, run, *, angles: str = "raw", pressures: str = "stream",
                            accel_frame: str = "link1",
-                           accel_position_m: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> ExperimentLog:
+                           accel_position_m: tuple[float, float, float] = (0.0, 0.0, 0.0),
+                           accel_noise_m_s2: float = 0.05) -> ExperimentLog:
     """ExperimentLog at the run's ticks from its lab signals (module docstring): commands u_cmd_kpa,
     pressures by `pressures` ('stream' or 'tick'), angles by `angles` ('raw' or 'estimate'); params: the
-    arm's geometry (kinematics only; accel_frame, accel_position_m: where the accelerometers sit)."""
+    arm's geometry (kinematics only; accel_frame, accel_position_m: where the accelerometers sit,
+    accel_noise_m_s2: their noise std [m/s²], for the smoother)."""
     if angles not in ANGLE_SOURCES:
         raise ParameterError("angles", angles, f"one of {ANGLE_SOURCES}", "experiment_from_runlog")
     if pressures not in PRESSURE_SOURCES:
@@ -208,7 +222,8 @@ def experiment_from_runlog(params: ArmParams, run, *, angles: str = "raw", press
     elif len(run["mocap_t_s"]):
         q = _interp_columns(t, *mocap_angles(params, run), "mocap angles")
     elif len(run["accel_t_s"]):
-        q = _interp_columns(t, *accel_angles(params, run, frame=accel_frame, sensor_position_m=accel_position_m),
+        q = _interp_columns(t, *accel_angles(params, run, frame=accel_frame, sensor_position_m=accel_position_m,
+                                                accel_noise_m_s2=accel_noise_m_s2),
                             "accelerometer angles")
     else:
         raise InsufficientExcitationError("joint angles", 0, 1, "the run has neither motion-capture nor "
@@ -217,4 +232,4 @@ def experiment_from_runlog(params: ArmParams, run, *, angles: str = "raw", press
 
 
 __all__ = ["ANGLE_SOURCES", "PRESSURE_SOURCES", "ScheduleController", "accel_angles", "default_estimator",
-           "experiment_from_runlog", "mocap_angles", "run_loop"]
+           "experiment_from_runlog", "mocap_angles", "run_loop", "sensors_without_noise"]
