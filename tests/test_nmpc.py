@@ -6,8 +6,8 @@ import math
 
 import numpy as np
 import pytest
+from _strategies import ARM_STATE_AND_GOAL
 from hypothesis import HealthCheck, given, settings
-from hypothesis import strategies as st
 
 from nmpc_arm.control.base import CommandLimits, Controller
 from nmpc_arm.control.nmpc import CoupledNmpc
@@ -208,13 +208,7 @@ _LIM = CommandLimits.of(_ARM, _ARM_CTL.dt_s)
 
 
 @settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(
-    q=st.lists(st.floats(-1.5, 1.5), min_size=6, max_size=6),
-    v=st.lists(st.floats(-5.0, 5.0), min_size=6, max_size=6),
-    p=st.lists(st.floats(0.0, 172.4), min_size=10, max_size=10),
-    u_prev=st.lists(st.floats(-20.0, 140.0), min_size=10, max_size=10),
-    goal_frac=st.lists(st.floats(0.0, 1.0), min_size=5, max_size=5),
-)
+@given(**ARM_STATE_AND_GOAL)
 def test_any_state_and_goal_give_a_finite_in_limit_command(q, v, p, u_prev, goal_frac):
     lo, hi = _ARM.q_limits_rad
     idx = list(_ARM.actuated_indices)

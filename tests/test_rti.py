@@ -5,6 +5,7 @@ import warnings
 
 import numpy as np
 import pytest
+from _strategies import ARM_STATE_AND_GOAL
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -285,14 +286,7 @@ def test_known_disturbance_gives_the_coupled_nmpc_solution_with_that_disturbance
 
 
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(
-    q=st.lists(st.floats(-1.5, 1.5), min_size=6, max_size=6),
-    v=st.lists(st.floats(-5.0, 5.0), min_size=6, max_size=6),
-    p=st.lists(st.floats(0.0, 172.4), min_size=10, max_size=10),
-    u_prev=st.lists(st.floats(-20.0, 140.0), min_size=10, max_size=10),
-    goal_frac=st.lists(st.floats(0.0, 1.0), min_size=5, max_size=5),
-    steps=st.integers(1, 3),
-)
+@given(**ARM_STATE_AND_GOAL, steps=st.integers(1, 3))
 def test_any_state_and_goal_give_finite_in_limit_commands(arm, first_build, q, v, p, u_prev, goal_frac, steps):
     """Whatever the state (even far outside the joint limits) and goal: every command is finite, inside the
     pressure box and within the slew limit of the previous one (the first against u_prev clipped)."""
