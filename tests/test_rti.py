@@ -304,3 +304,31 @@ def test_any_state_and_goal_give_finite_in_limit_commands(arm, first_build, q, v
         assert np.all(r.u_kpa >= lim.p_min_kpa) and np.all(r.u_kpa <= lim.p_max_kpa)
         assert np.all(np.abs(r.u_kpa - prev) <= lim.slew_per_step_kpa + 1e-9)
         prev = r.u_kpa
+
+
+@pytest.mark.parametrize("n", [1, 2, 5, 20, 30, 60])
+def test_auto_blocks_cover_the_horizon_and_keep_the_default_pattern(n):
+    from nmpc_arm.control.rti import auto_blocks
+
+    blocks = auto_blocks(n)
+    assert sum(blocks) == n and all(b >= 1 for b in blocks)
+    assert RtiOptions(horizon_steps=n).blocks == blocks
+    if n == 20:
+        assert blocks == (1, 1, 2, 4, 4, 8)
+    with pytest.raises(ParameterError, match="blocks"):
+        RtiOptions(blocks="fine")
+
+
+@pytest.mark.slow
+def test_longer_horizon_reaches_the_goal_within_limits(arm, cache):
+    """A 30-step (100 ms) horizon with automatic move blocking: the controller builds, and converged at
+    one instant its plan brings the predicted joints closer to the goal, within the pressure box."""
+    rti = RealtimeNmpc(arm, options=RtiOptions(horizon_steps=30, cache_dir=cache))
+    est = _rest_estimate(arm)
+    rti.reset(est, est.p_kpa)
+    out = rti.converge(est.state_vector(), GOAL_RAD, iterations=5)
+    assert out.status == "ok" and out.x_pred.shape == (31, rti.nx)
+    idx = list(arm.actuated_indices)
+    err0, err_n = (np.linalg.norm(out.x_pred[k, idx] - GOAL_RAD) for k in (0, -1))
+    assert err_n < err0  # the plan moves the arm towards the goal over the 100 ms
+    assert np.all(out.u_kpa >= rti.limits.p_min_kpa) and np.all(out.u_kpa <= rti.limits.p_max_kpa)

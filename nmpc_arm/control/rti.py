@@ -51,9 +51,28 @@ from .weights import MpcWeights
 QP_SOLVERS = ("qpoases",)
 
 
+def auto_blocks(horizon_steps: int) -> tuple[int, ...]:
+    """Move blocking for a horizon of N steps: fine near the present, coarse far out — block sizes
+    1, 1, 2, 4, 4, 8, 8, 16, 16, ... (each size twice from 4 on) while they fit, the rest added to the last
+    block. N = 20 gives (1, 1, 2, 4, 4, 8)."""
+    sizes, pattern, k = [], [1, 1, 2], 0
+    while sum(sizes) < horizon_steps:
+        size = pattern[k] if k < len(pattern) else 4 * 2 ** ((k - len(pattern)) // 2)
+        if sum(sizes) + size > horizon_steps:
+            if sizes:
+                sizes[-1] += horizon_steps - sum(sizes)
+            else:
+                sizes.append(horizon_steps)
+            break
+        sizes.append(size)
+        k += 1
+    return tuple(sizes)
+
+
 @dataclass(frozen=True)
 class RtiOptions:
-    """horizon_steps N; blocks: steps per input-rate block (sum = N; None = no blocking);
+    """horizon_steps N; blocks: steps per input-rate block (sum = N; None = no blocking; 'auto' =
+    auto_blocks(N), which is (1, 1, 2, 4, 4, 8) for the paper's N = 20);
     step_s [s]: prediction step, None or equal to the control period (the plan is shifted by one step
     per control period); compile/opt_level/cache_dir: C code generation (nmpc_arm.codegen) of the model
     and rollout functions at opt_level, of the condensing function at condense_opt_level (plain loops
@@ -62,7 +81,7 @@ class RtiOptions:
     active set); qp_max_iterations: working-set recalculations per QP (qpOASES nWSR)."""
 
     horizon_steps: int = 20
-    blocks: tuple[int, ...] | None = (1, 1, 2, 4, 4, 8)
+    blocks: tuple[int, ...] | str | None = "auto"
     step_s: float | None = None
     compile: bool = True
     opt_level: str = "-O1"
@@ -75,6 +94,11 @@ class RtiOptions:
     def __post_init__(self) -> None:
         if not (isinstance(self.horizon_steps, int) and self.horizon_steps >= 1):
             raise ParameterError("horizon_steps", self.horizon_steps, "an integer >= 1", "RtiOptions")
+        if isinstance(self.blocks, str):
+            if self.blocks != "auto":
+                raise ParameterError("blocks", self.blocks, "'auto', None or a tuple of positive integers",
+                                     "RtiOptions")
+            object.__setattr__(self, "blocks", auto_blocks(self.horizon_steps))
         if self.blocks is not None:
             blocks = tuple(self.blocks)
             if not blocks or any((not isinstance(b, int)) or b < 1 for b in blocks):
