@@ -94,6 +94,10 @@ class JointParams:
         """Secant stiffness k_s(q) = k0 + k2·q² [N·m/rad]; numpy or CasADi q [rad]."""
         return self.k_stiff_nm_per_rad + self.k_stiff_quad_nm_per_rad3 * q * q
 
+    def stiffness_slope_nm_per_rad(self, q: Any) -> Any:
+        """Tangent stiffness d(k_s(q)·q)/dq = k0 + 3·k2·q² [N·m/rad]; numpy or CasADi q [rad]."""
+        return self.k_stiff_nm_per_rad + 3.0 * self.k_stiff_quad_nm_per_rad3 * q * q
+
 
 @dataclass(frozen=True)
 class ArmParams:

@@ -215,3 +215,11 @@ def test_wrong_dh_count_is_impossible_in_a_file_but_caught_in_code():
     arm = king_louie_arm()
     with pytest.raises(ParameterError, match=r"dh = '5 rows' .*one row per joint \(6\)"):
         ArmParams(name="x", dh=arm.dh[:5], links=arm.links, joints=arm.joints)
+
+
+def test_tangent_stiffness_is_the_derivative_of_the_stiffness_torque():
+    j = grub().joints[0]
+    for q in (-1.0, 0.0, 0.3, 1.2):
+        h = 1e-6
+        fd = ((j.stiffness_nm_per_rad(q + h) * (q + h)) - (j.stiffness_nm_per_rad(q - h) * (q - h))) / (2 * h)
+        assert abs(j.stiffness_slope_nm_per_rad(q) - fd) < 1e-6

@@ -23,7 +23,7 @@ import numpy as np
 from ..discretize import bilinear
 from ..errors import ParameterError
 from ..params import ArmParams, JointParams
-from ..pneumatics import ArmPneumatics
+from ..pneumatics import ArmPneumatics, joint_torque
 from ..signals import ControlStep, StateEstimate
 from .decoupled import DecoupledMpcBase, LinearMpcSettings, full_prediction, joint_state_blocks
 from .qp import condense
@@ -104,7 +104,7 @@ class TwoStateMpc(DecoupledMpcBase):
         p = np.asarray(u_kpa, float).reshape(-1, 2)
         out = np.empty(self._na)
         for k, j in enumerate(self._joints):
-            need = j.gamma0_nm_per_kpa * p[k, 0] - j.gamma1_nm_per_kpa * p[k, 1] - tau_g[k]
+            need = joint_torque(j, 0.0, 0.0, p[k, 0], p[k, 1]) - tau_g[k]  # bladder torque alone (q = q̇ = 0)
             out[k] = invert_stiffness_torque(j, need)
         return out
 
@@ -156,8 +156,8 @@ class TwoStateMpc(DecoupledMpcBase):
                                 np.repeat((t_hi - th_prev)[:, None], N, 1), xfree[:, 1::2])
         # Slew: the map's largest slope dP0/dθ = (k0 + 3 k2 θ²)/(γ0 + γ1) over the angles in play.
         reach = np.maximum(np.abs(th_prev), np.abs(goal)) + 0.1
-        slope = np.array([(j.k_stiff_nm_per_rad + 3 * j.k_stiff_quad_nm_per_rad3 * r * r) for j, r
-                          in zip(self._joints, reach, strict=True)]) / self._gsum
+        slope = np.array([j.stiffness_slope_nm_per_rad(r) for j, r in zip(self._joints, reach, strict=True)])
+        slope = slope / self._gsum
         dmax = self.limits.slew_per_step_kpa.reshape(-1, 2).min(axis=1) / slope
         lbx, ubx = self._increment_box(np.repeat(dmax[:, None], N, 1))
         res = self._qp.solve(g, lba, uba, lbx, ubx)
