@@ -235,10 +235,9 @@ def test_setup_names():
 
 
 def test_nmpc_rti_do_removes_payload_offset():
-    """The same for the real-time NMPC where it has set_disturbance: nmpc-rti misses by > 3° (measured
+    """The same for the real-time NMPC: nmpc-rti misses by > 3° (measured
     7.1°), nmpc-rti-do within 0.5° (measured 0.12°); limits hold."""
-    if "nmpc-rti-do" not in available_controllers(offset_free=True):
-        pytest.skip("RealtimeNmpc has no set_disturbance in this checkout")
+    assert "nmpc-rti-do" in available_controllers(offset_free=True)
     base, _ = _steady_error_deg("nmpc-rti", 0.2)
     do, us = _steady_error_deg("nmpc-rti-do", 0.2)
     assert base > 3.0

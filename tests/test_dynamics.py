@@ -27,7 +27,7 @@ def _robot(urdf: str) -> pin.Model:
     try:
         base = distribution("example-robot-data").locate_file("cmeel.prefix/share/example-robot-data/robots")
     except PackageNotFoundError:
-        pytest.skip("example-robot-data not installed")
+        pytest.fail("example-robot-data (a test dependency, pyproject [test]) is not installed")
     return pin.buildModelFromUrdf(str(base / urdf))
 
 

@@ -50,11 +50,11 @@ def _roundtrip(tmp_path, payload, params="king_louie_arm"):
 def test_identified_model_is_the_committed_sysid_result_not_the_truth(arm):
     true, model = arm
     assert model.n_joints == true.n_joints
-    # sysid estimates differ from the truth by noise: not bit-identical, but within 30 % (gross check).
+    # sysid estimates differ from the truth by noise: not bit-identical, but within sysid's 3 % bound.
     a = np.array([j.kd_nms_per_rad for j in true.joints])
     b = np.array([j.kd_nms_per_rad for j in model.joints])
     assert not np.array_equal(a, b)
-    np.testing.assert_allclose(b, a, rtol=0.3)
+    np.testing.assert_allclose(b, a, rtol=0.03)
 
 
 def test_unknown_names_raise_naming_the_value(arm):

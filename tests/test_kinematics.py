@@ -36,7 +36,7 @@ def _ur5_urdf_model() -> pin.Model:
     dist = importlib.metadata.distribution("example-robot-data")
     path = dist.locate_file("cmeel.prefix/share/example-robot-data/robots/ur_description/urdf/ur5_robot.urdf")
     if not path.exists():
-        pytest.skip(f"UR5 URDF not found at {path}")
+        pytest.fail(f"UR5 URDF not found at {path} (example-robot-data is a test dependency)")
     return pin.buildModelFromUrdf(str(path))
 
 

@@ -164,7 +164,8 @@ def test_warm_start_reduces_iterations():
     assert not cold.info["warm_start"]
     assert warm.status == cold.status == "ok"
     assert warm.iterations < cold.iterations, (warm.iterations, cold.iterations)
-    np.testing.assert_allclose(warm.u_kpa, cold.u_kpa, atol=0.5)  # kPa: the same optimum, to solver tolerance
+    # kPa: the same optimum to Ipopt's tol = 1e-4 (measured 4e-3 kPa apart; the pressure cost is flat, S = 1e-5)
+    np.testing.assert_allclose(warm.u_kpa, cold.u_kpa, atol=0.05)
 
 
 def test_failed_solves_fall_back_to_the_shifted_plan_then_hold():
