@@ -56,17 +56,20 @@ def test_a_bad_parameter_file_gives_one_line_and_code_2(tmp_path, capsys):
 
 
 def test_sigint_exits_130_with_one_line(tmp_path):
-    cmd = [sys.executable, "-m", "nmpc_arm.cli", "step-series", "--params", "grub", "--full", "--oracle",
-           "--out", str(tmp_path)]
+    cmd = [sys.executable, "-m", "nmpc_arm.cli", "step-series", "--params", "grub", "--plant", "ideal", "--full",
+           "--oracle", "--out", str(tmp_path)]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env={**os.environ, "PYTHONUNBUFFERED": "1"})
     try:
-        time.sleep(5.0)  # imports, plant and controller construction, then inside the run
+        first = proc.stderr.readline()  # the start line: imports are done and the run is being set up
+        time.sleep(1.0)
         proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=60)
+        _, err = proc.communicate(timeout=120)
     finally:
         proc.kill()
+    err = first + err
     assert proc.returncode == EXIT_INTERRUPTED, err
+    assert first.startswith("step-series: grub on the ideal plant"), err
     lines = [ln for ln in err.strip().splitlines() if ln.strip()]
     assert "Traceback" not in err and lines[-1].startswith("nmpc-arm step-series: interrupted"), err
 

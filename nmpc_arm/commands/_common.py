@@ -103,13 +103,17 @@ def add_experiment_parser(sub: argparse._SubParsersAction, name: str, help_text:
 def resolve_run(args: argparse.Namespace) -> tuple[Any, Any, str]:
     """(true params, the controllers' models (models.ControllerModels: each controller's own form), model
     description) from parsed --params / --model / --plant (the true params carry the hardware of the
-    'hardware' profile; the models never do)."""
+    'hardware' profile; the models never do). Says on stderr what is about to run."""
     from ..actuator.profile import with_profile
+    from ..console import progress
     from ..models import controller_models
     from ..params import resolve_params
 
-    true_params = with_profile(resolve_params(args.params), getattr(args, "plant", "ideal"))
+    profile = getattr(args, "plant", "ideal")
+    true_params = with_profile(resolve_params(args.params), profile)
     models = controller_models(args.model, true_params)
+    command = getattr(args, "command", "nmpc-arm")
+    progress(f"{command}: {args.params} on the {profile} plant; controllers' model: {models.description}")
     return true_params, models, models.description
 
 
