@@ -214,10 +214,15 @@ def _rnea_expr(ch: _Chain, q, v, a):
     return ca.vertcat(*tau)
 
 
-def casadi_aba(model, name: str = "aba") -> ca.Function:
+def casadi_aba(model, name: str = "aba", symmetric: bool = False) -> ca.Function:
     """Articulated-body forward dynamics as a CasADi SX Function (q, v, tau) -> qdd, each (nv,),
-    matching pinocchio.aba (gravity, armature) for a chain/tree of 1-DoF revolute joints."""
-    return _chain_function(model, name, _aba_expr, ("q", "v", "tau"), "qdd")
+    matching pinocchio.aba (gravity, armature) for a chain/tree of 1-DoF revolute joints.
+
+    symmetric: build each articulated inertia's upper triangle only and carry it to the parent by
+    3×3 blocks (rotation, then the shift by the joint offset) instead of a dense 6×6 X^T·I·X: ≈ 25 %
+    fewer operations, the same q̈ up to rounding (not the same bits as symmetric=False)."""
+    expr = _aba_expr_symmetric if symmetric else _aba_expr
+    return _chain_function(model, name, expr, ("q", "v", "tau"), "qdd")
 
 
 def _chain_function(model, name: str, expr, inputs: tuple[str, ...], output: str) -> ca.Function:
@@ -255,6 +260,86 @@ def _aba_expr(ch: _Chain, q, v, tau):
             Ia = IA[i] - ca.mtimes(U[i], U[i].T) / D[i]
             pa = pA[i] + ca.mtimes(Ia, c[i]) + U[i] * (u[i] / D[i])
             IA[par] = IA[par] + ca.mtimes([X[i].T, Ia, X[i]])
+            pA[par] = pA[par] + ca.mtimes(X[i].T, pa)
+    qdd, acc = [None] * n, [None] * n
+    a0 = ca.DM(np.concatenate([-ch.gravity, np.zeros(3)]))
+    for i in range(n):
+        k = ch.idx_v[i]
+        ap = a0 if ch.parents[i] < 0 else acc[ch.parents[i]]
+        ai = ca.mtimes(X[i], ap) + c[i]
+        qdd[k] = (u[i] - ca.dot(U[i], ai)) / D[i]
+        acc[i] = ai + Sv[i] * qdd[k]
+    return ca.vertcat(*qdd)
+
+
+def _sym3(m):
+    """3×3 SX from the upper triangle of m (a 3×3 SX), mirrored."""
+    return ca.vertcat(ca.horzcat(m[0, 0], m[0, 1], m[0, 2]), ca.horzcat(m[0, 1], m[1, 1], m[1, 2]),
+                      ca.horzcat(m[0, 2], m[1, 2], m[2, 2]))
+
+
+def _rotate_sym(R, a):
+    """R·a·Rᵀ (3×3) for a symmetric a: the upper triangle computed, mirrored."""
+    w = ca.mtimes(R, a)
+    out = ca.SX(3, 3)
+    for i in range(3):
+        for j in range(i, 3):
+            out[i, j] = ca.dot(w[i, :].T, R[j, :].T)
+    return _sym3(out)
+
+
+def _inertia_to_parent(R, p, ia):
+    """Xᵀ·ia·X (6×6, linear first) for X = liMi⁻¹ on motions and a symmetric ia = [[A, B], [Bᵀ, C]]:
+    A1, B1, C1 = R·(A, B, C)·Rᵀ, then the shift by p (P = p×):
+    [[A1, B1 − A1·P], [(B1 − A1·P)ᵀ, C1 + P·B1 + (P·B1)ᵀ + P·A1·Pᵀ]]."""
+    A, B, C = ia[:3, :3], ia[:3, 3:], ia[3:, 3:]
+    a1, c1 = _rotate_sym(R, A), _rotate_sym(R, C)
+    b1 = ca.mtimes([R, B, R.T])
+    P = _sx_skew(p)
+    tr = b1 - ca.mtimes(a1, P)
+    pb = ca.mtimes(P, b1)
+    pa = ca.mtimes(P, a1)
+    br = ca.SX(3, 3)
+    for i in range(3):
+        for j in range(i, 3):
+            br[i, j] = c1[i, j] + pb[i, j] + pb[j, i] + ca.dot(pa[i, :].T, P[j, :].T)
+    return ca.vertcat(ca.horzcat(a1, tr), ca.horzcat(tr.T, _sym3(br)))
+
+
+def _aba_expr_symmetric(ch: _Chain, q, v, tau):
+    """_aba_expr with symmetric articulated inertias (casadi_aba(symmetric=True))."""
+    n = ch.n
+    X, Rp, Sv, c, vel, IA, pA = [None] * n, [None] * n, [None] * n, [None] * n, [None] * n, [None] * n, [None] * n
+    for i in range(n):
+        k = ch.idx_v[i]
+        R, p = ch.placement(i, q[k])
+        Rp[i] = (R, p)
+        X[i] = _motion_matrix_to_child(R, p)
+        Sv[i] = ca.DM(np.concatenate([np.zeros(3), ch.axes[i]]))
+        vj = Sv[i] * v[k]
+        vi = vj if ch.parents[i] < 0 else ca.mtimes(X[i], vel[ch.parents[i]]) + vj
+        vel[i] = vi
+        vl, va = vi[:3], vi[3:]
+        c[i] = ca.vertcat(ca.cross(vl, vj[3:]), ca.cross(va, vj[3:]))
+        IA[i] = ca.SX(ca.DM(ch.inertia_matrix(i)))
+        hl, ha = ch.inertia_times(i, vl, va)
+        pA[i] = ca.vertcat(ca.cross(va, hl), ca.cross(va, ha) + ca.cross(vl, hl))
+    U, D, u = [None] * n, [None] * n, [None] * n
+    for i in reversed(range(n)):
+        k = ch.idx_v[i]
+        U[i] = IA[i][:, 3:] @ ca.DM(ch.axes[i])
+        D[i] = ca.dot(ca.DM(ch.axes[i]), U[i][3:]) + ch.armature[k]
+        u[i] = tau[k] - ca.dot(ca.DM(ch.axes[i]), pA[i][3:])
+        par = ch.parents[i]
+        if par >= 0:
+            ud = U[i] / D[i]
+            Ia = ca.SX(6, 6)
+            for r in range(6):
+                for s_ in range(r, 6):
+                    Ia[r, s_] = IA[i][r, s_] - ud[r] * U[i][s_]
+                    Ia[s_, r] = Ia[r, s_]
+            pa = pA[i] + ca.mtimes(Ia, c[i]) + ud * u[i]
+            IA[par] = IA[par] + _inertia_to_parent(*Rp[i], Ia)
             pA[par] = pA[par] + ca.mtimes(X[i].T, pa)
     qdd, acc = [None] * n, [None] * n
     a0 = ca.DM(np.concatenate([-ch.gravity, np.zeros(3)]))

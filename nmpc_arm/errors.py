@@ -6,6 +6,9 @@ from typing import Any
 
 import numpy as np
 
+_F64 = np.dtype(np.float64)
+_ALL = np.logical_and.reduce
+
 
 class NmpcArmError(Exception):
     """Base class of every error raised by nmpc_arm."""
@@ -108,6 +111,10 @@ def real_array(name: str, value) -> np.ndarray:
 
 def check_vector(name: str, value, size: int) -> np.ndarray:
     """value as a float copy of shape (size,); raises DTypeError / ShapeError / NonFiniteError (naming it)."""
+    if type(value) is np.ndarray and value.dtype == _F64 and value.shape == (size,):  # the common case, fast
+        a = value.copy()
+        if _ALL(np.isfinite(a)):  # (np.all's Python wrapper costs more than the check)
+            return a
     a = real_array(name, value)
     if a.shape != (size,):
         raise ShapeError(name, a.shape, (size,))

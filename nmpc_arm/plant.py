@@ -84,8 +84,8 @@ class PlantConfig:
 class PlantBase:
     """What every plant profile shares: the step clock, the command bookkeeping, the payload verbs.
 
-    A subclass sets config (dt_s), pneumatics, _base_model, _model, _data, _payload_kg, _command, _p_lo,
-    _p_hi, _steps and limit_violations, and implements step(n_steps)."""
+    A subclass sets config (dt_s), pneumatics, _base_model, _model, _data, _payload_kg, _command, _steps
+    and limit_violations, calls _set_pressure_limits() and implements step(n_steps)."""
 
     @property
     def t_s(self) -> float:
@@ -110,10 +110,17 @@ class PlantBase:
         """A copy of the current Pinocchio model (payload included)."""
         return self._model.copy()
 
+    def _set_pressure_limits(self) -> None:
+        """_p_lo, _p_hi (nu,) [kPa] from the pneumatics, and the bounds _receive counts violations of."""
+        self._nu = self.pneumatics.nu
+        self._p_lo, self._p_hi = self.pneumatics.pressure_limits_kpa()
+        self._lo_tol, self._hi_tol = self._p_lo - 1e-9, self._p_hi + 1e-9
+
     def _receive(self, u_kpa: np.ndarray) -> np.ndarray:
         """A command u (2·na,) [kPa] checked, counted against the limits and kept as the one sent."""
-        u = check_vector("u_kpa", u_kpa, self.pneumatics.nu)
-        self.limit_violations += int(np.count_nonzero((u < self._p_lo - 1e-9) | (u > self._p_hi + 1e-9)))
+        u = check_vector("u_kpa", u_kpa, self._nu)
+        self.limit_violations += int(np.count_nonzero(np.less(u, self._lo_tol))
+                                     + np.count_nonzero(np.greater(u, self._hi_tol)))
         self._command = u
         return u
 
@@ -170,7 +177,7 @@ class Plant(PlantBase):
         self.loop = PressureLoop(params, self.config.pressure_loop)
         self._pd = self.loop.setpoint(self._p.copy())
         self._command = self._p.copy()
-        self._p_lo, self._p_hi = self.pneumatics.pressure_limits_kpa()
+        self._set_pressure_limits()
         self._rng = np.random.default_rng(seed)
         self._steps = 0
         self._fast_steps: dict[float, object] = {}  # payload mass -> compiled step function

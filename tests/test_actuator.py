@@ -124,3 +124,21 @@ def test_bad_hardware_values_name_the_key(tmp_path):
         hardware_from_dict({"valve": {"critical_ratio": 2.0}}, "f.toml")
     with pytest.raises(ParameterFileError, match=r"hardware\.valve\.colour"):
         hardware_from_dict({"valve": {"colour": 1}}, "f.toml")
+
+
+def test_a_bank_of_drift_processes_steps_them_bit_for_bit_as_stepping_each_in_turn():
+    """OuBank (the hardware plant's drift) draws the normals of many updates at once: the values equal,
+    bit for bit, stepping each OrnsteinUhlenbeck process in turn from the same generator, a process with
+    sigma 0 included (it draws nothing and stays at zero), across a block boundary."""
+    from nmpc_arm.actuator.drift import OrnsteinUhlenbeck, OuBank
+
+    def procs(seed):
+        rng = np.random.default_rng(seed)
+        return [OrnsteinUhlenbeck(rng, 10, 0.02, 60.0, 0.01), OrnsteinUhlenbeck(rng, 3, 0.0, 1.0, 0.01),
+                OrnsteinUhlenbeck(rng, 2, 0.002, 20.0, 0.01)]
+
+    one, bank = procs(3), OuBank(procs(3), block=7)
+    for _ in range(20):
+        expected = np.concatenate([p.step().copy() for p in one])
+        assert np.array_equal(bank.step(), expected)
+    assert np.all(bank.value[10:13] == 0.0) and np.any(bank.value[:10] != one[0].value * 0.0)

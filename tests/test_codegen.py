@@ -72,3 +72,26 @@ def test_a_cache_writable_by_others_is_refused(tmp_path):
         res = codegen.compile_function(_fun(1.0), cache=shared)
     assert res.path.parent != shared and not any(shared.iterdir())
     assert float(res.function([1.0, 2.0])) == pytest.approx(5.0, abs=0)
+
+
+def test_host_isa_build_computes_the_same_bits_as_the_baseline_build(tmp_path):
+    """host_isa=True (x86-64-v3 where the machine has it, contraction off) changes the code, not the
+    numbers: a multiply-add heavy function gives bit-identical results to the baseline build on random
+    inputs (with a*b + c fused into one rounding they would differ in the last bits)."""
+    import numpy as np
+
+    x = ca.SX.sym("x", 8)
+    y = x
+    for k in range(6):
+        y = y * ca.sin(y + 0.1 * k) + ca.sqrt(y * y + 1.0) * ca.fmax(y, 0.3) - ca.mtimes(ca.DM.ones(8, 8), y) / 7.0
+    fun = ca.Function("isa_probe", [x], [y])
+    base = codegen.compile_function(fun, cache=tmp_path / "a", opt_level="-O2")
+    isa = codegen.compile_function(fun, cache=tmp_path / "b", opt_level="-O2", host_isa=True)
+    assert base.path is not None and isa.path is not None
+    if codegen.host_isa_flags():
+        assert base.path.name != isa.path.name  # other flags: another library
+    xs = np.random.default_rng(0).uniform(-2.0, 2.0, (400, 8))
+    a = np.array([np.asarray(base.function(r)).ravel() for r in xs])
+    b = np.array([np.asarray(isa.function(r)).ravel() for r in xs])
+    ref = np.array([np.asarray(fun(r)).ravel() for r in xs])
+    assert np.array_equal(a, ref) and np.array_equal(b, ref)

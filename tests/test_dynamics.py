@@ -55,12 +55,23 @@ def _unaligned_with_armature() -> pin.Model:
     return m
 
 
+def _arm_true_hardware() -> pin.Model:
+    """The hardware plant's true arm: hips, bends and DH errors (dense joint placements)."""
+    from nmpc_arm.actuator import default_hardware
+    from nmpc_arm.actuator.structure import build_true_model
+
+    params = king_louie_arm()
+    hw = default_hardware(params)
+    return build_true_model(params, hw.base_sway, hw.link_compliance, hw.kinematic_errors).model
+
+
 MODELS = {
     "king_louie_arm": lambda: king_louie_arm().build_model(),
     "grub": lambda: grub().build_model(),
     "ur5": _ur5,
     "panda_arm": _panda_arm,
     "unaligned_armature": _unaligned_with_armature,
+    "arm_true_hardware": _arm_true_hardware,
 }
 
 
@@ -68,7 +79,8 @@ MODELS = {
 def test_rnea_and_aba_match_pinocchio(name):
     model = MODELS[name]()
     data = model.createData()
-    rnea, aba = casadi_rnea(model), casadi_aba(model)
+    rnea, aba, aba_sym = casadi_rnea(model), casadi_aba(model), casadi_aba(model, symmetric=True)
+    assert aba_sym.n_instructions() < aba.n_instructions() or model.nv == 1  # (no parent to carry to)
     rng = np.random.default_rng(0)
     for _ in range(10):
         q = rng.uniform(-math.pi, math.pi, model.nq)
@@ -76,8 +88,9 @@ def test_rnea_and_aba_match_pinocchio(name):
         tau_ref = pin.rnea(model, data, q, v, a)
         np.testing.assert_allclose(np.asarray(rnea(q, v, a)).ravel(), tau_ref, rtol=0, atol=TOL)
         qdd_ref = pin.aba(model, data, q, v, tau)
-        np.testing.assert_allclose(np.asarray(aba(q, v, tau)).ravel(), qdd_ref, rtol=0,
-                                   atol=TOL * max(1.0, np.abs(qdd_ref).max()))
+        for fn in (aba, aba_sym):
+            np.testing.assert_allclose(np.asarray(fn(q, v, tau)).ravel(), qdd_ref, rtol=0,
+                                       atol=TOL * max(1.0, np.abs(qdd_ref).max()))
 
 
 def test_non_revolute_joint_is_rejected_by_name():

@@ -58,3 +58,36 @@ class OrnsteinUhlenbeck:
         if self.sigma > 0.0:
             self.value = self._a * self.value + self._b * self._rng.normal(0.0, 1.0, self.value.size)
         return self.value
+
+
+class OuBank:
+    """OrnsteinUhlenbeck processes that share one generator, advanced together: value (Σ sizes,) holds
+    their values end to end (the processes' own .value is the start and is not updated). step() gives
+    the numbers stepping each process in turn would give, bit for bit (a·ε + b·z per entry, the
+    normals in the same order), with the normals of `block` updates drawn in one call."""
+
+    def __init__(self, processes: list[OrnsteinUhlenbeck], block: int = 100) -> None:
+        self._rng = processes[0]._rng if processes else None
+        self.value = np.concatenate([p.value for p in processes]) if processes else np.zeros(0)
+        self._a = np.concatenate([np.full(p.value.size, p._a if p.sigma > 0.0 else 1.0) for p in processes])
+        self._b = [(p._b, p.value.size, p.sigma > 0.0) for p in processes]
+        self._n_live = sum(size for _, size, on in self._b if on)
+        self._block, self._row, self._bz = int(block), int(block), None
+
+    def _draw(self) -> None:
+        z = self._rng.normal(0.0, 1.0, (self._block, self._n_live)) if self._n_live else None
+        bz, col, zc = np.zeros((self._block, self.value.size)), 0, 0
+        for b, size, on in self._b:
+            if on:
+                bz[:, col:col + size] = b * z[:, zc:zc + size]
+                zc += size
+            col += size
+        self._bz, self._row = bz, 0
+
+    def step(self) -> np.ndarray:
+        if self._n_live:
+            if self._row >= self._block:
+                self._draw()
+            self.value = self._a * self.value + self._bz[self._row]
+            self._row += 1
+        return self.value

@@ -37,7 +37,7 @@ from ..plant import PlantBase
 from ..pneumatics import ArmPneumatics
 from ._ops import NUMPY
 from .delay import CommandQueue
-from .drift import OrnsteinUhlenbeck
+from .drift import OrnsteinUhlenbeck, OuBank
 from .profile import HardwareParams, default_hardware
 from .structure import build_true_model
 from .terms import HardwareTerms
@@ -86,7 +86,7 @@ class HardwarePlant(PlantBase):
         seq = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
         rng_trial, rng_drift, self._rng_noise, self._rng_torque = (np.random.default_rng(s) for s in seq.spawn(4))
         self._init_drift(rng_trial, rng_drift)
-        self._p_lo, self._p_hi = self.pneumatics.pressure_limits_kpa()
+        self._set_pressure_limits()
         self._supply = hw.valve.supply_kpa
         self._queue = CommandQueue(self.terms.actuation_steps)
         self._external = np.zeros(self.terms.nq)
@@ -128,17 +128,18 @@ class HardwarePlant(PlantBase):
         self._trial_rest = np.concatenate([rng_trial.normal(0.0, rest_sig, nh) if rest_sig else np.zeros(nh),
                                            np.zeros(nf)])
         ou = lambda size, s, tau: OrnsteinUhlenbeck(rng_drift, size, s, tau, dt_update)  # noqa: E731
-        self._ou_g = ou(t.nb, d.drift_sigma if d else 0.0, d.drift_tau_s if d else 1.0)
-        self._ou_k = ou(t.n, d.drift_sigma if d else 0.0, d.drift_tau_s if d else 1.0)
-        self._ou_rest = ou(nh, sway.rest_drift_sigma_rad if sway else 0.0, sway.rest_drift_tau_s if sway else 1.0)
+        sd, tau = (d.drift_sigma, d.drift_tau_s) if d else (0.0, 1.0)
+        rest_sd, rest_tau = (sway.rest_drift_sigma_rad, sway.rest_drift_tau_s) if sway else (0.0, 1.0)
+        # γ, k, rest: the order their first values are drawn in (and each update's normals)
+        self._drift = OuBank([ou(t.nb, sd, tau), ou(t.n, sd, tau), ou(nh, rest_sd, rest_tau)])
+        # the drifting inputs [sg, sk, rest] are contiguous in U: trial scales + drift, bends' rests fixed
+        start = self.terms.layout.inputs["sg"].start
+        self._trial_drift = np.concatenate([self._trial_g, self._trial_k, self._trial_rest[:nh]])
+        self._drift_cols = slice(start, start + self._trial_drift.size)
+        self._xu[start + self._trial_drift.size:self.terms.layout.inputs["text"].start] = self._trial_rest[nh:]
 
     def _write_drift(self) -> None:
-        xu = self._xu
-        xu[self._in["sg"]] = self._trial_g + self._ou_g.value
-        xu[self._in["sk"]] = self._trial_k + self._ou_k.value
-        rest = self._trial_rest.copy()
-        rest[:self._ou_rest.value.size] += self._ou_rest.value
-        xu[self._in["rest"]] = rest
+        np.add(self._trial_drift, self._drift.value, out=self._xu[self._drift_cols])
 
     @property
     def trial_scales(self) -> dict[str, np.ndarray]:
@@ -192,7 +193,7 @@ class HardwarePlant(PlantBase):
     # ------------------------------------------------------------------ inputs
     def set_command(self, u_kpa: np.ndarray) -> None:
         """Command bladder pressures u (nb,) [kPa]; the PID aims for them after the actuation delay."""
-        pd = np.clip(self._receive(u_kpa), 0.0, self._supply)
+        pd = np.minimum(np.maximum(self._receive(u_kpa), 0.0), self._supply)  # (np.clip, without its overhead)
         if self.terms.actuation_steps:
             self._queue.push(self._steps, pd)
         else:
@@ -262,11 +263,11 @@ class HardwarePlant(PlantBase):
             from ..dynamics import casadi_aba
             from ._ops import CASADI
 
-            aba = casadi_aba(self._model)
+            aba = casadi_aba(self._model, symmetric=True)
             xu, y, h = ca.SX.sym("xu", self._xu.size), ca.SX.sym("y", self.terms.ny), ca.SX.sym("h")
             x1, opening, rho = self.terms.step(xu, aba, CASADI, y, h)
             step = ca.Function("hardware_step", [xu, y, h], [ca.vertcat(x1, opening, rho)])
-            fn = compile_function(step, opt_level=OPT_LEVEL).function
+            fn = compile_function(step, opt_level=OPT_LEVEL, host_isa=True).function
             # Buffer evaluation: the plant's own [X, U] array is the input (no copy per step).
             fun = (self._bind(fn, self._xu[:self.terms.ny], self._h_step),
                    self._bind(fn, self._y_sub, self._h_sub), self._block(fn, ca))
@@ -274,22 +275,24 @@ class HardwarePlant(PlantBase):
         return fun
 
     def _block(self, fn, ca):
-        """(buffer, keep, X0, U, X, Y) of BLOCK_STEPS compiled steps in one call (casadi mapaccum of fn
-        over dt_s): X0 (nx,) the start, U (BLOCK_STEPS, nu) each step's inputs, X (BLOCK_STEPS, nx) the
-        states after each step, Y (BLOCK_STEPS, nb + 1) its opening and ρ."""
+        """(buffer, keep, U, X, Y, bad) of BLOCK_STEPS compiled steps of dt_s in one call from xu's own
+        state: U (BLOCK_STEPS, nu) each step's inputs, X (nx,) the state after the last step, Y (nb + 1,)
+        the last step's opening and ρ, bad (1,) the number of steps with dt·ρ > RK4_ACCEPT (or not finite)."""
         nx, nu, ny = self._nx, self._xu.size - self._nx, self.terms.ny
-        x, u = ca.MX.sym("x", nx), ca.MX.sym("u", nu)
-        out = fn(ca.vertcat(x, u), x[:ny], self.config.dt_s)
-        one = ca.Function("hardware_step_dt", [x, u], [out[:nx], out[nx:]])
-        blk = one.mapaccum("hardware_block", BLOCK_STEPS)
+        x0, u = ca.MX.sym("x", nx), ca.MX.sym("u", nu, BLOCK_STEPS)
+        x, bad, dt = x0, 0, self.config.dt_s
+        for k in range(BLOCK_STEPS):
+            out = fn(ca.vertcat(x, u[:, k]), x[:ny], dt)
+            x, y = out[:nx], out[nx:]
+            bad = bad + (1 - (y[-1] * dt <= RK4_ACCEPT))  # 1 where dt·ρ > RK4_ACCEPT or ρ is NaN
+        blk = ca.Function("hardware_block", [x0, u], [x, y, bad])
         buf, keep = blk.buffer()
-        arrays = (np.zeros(nx), np.zeros((BLOCK_STEPS, nu)), np.zeros((BLOCK_STEPS, nx)),
-                  np.zeros((BLOCK_STEPS, self.terms.nb + 1)))
-        for i, a in enumerate(arrays[:2]):
-            buf.set_arg(i, memoryview(a))
-        for i, a in enumerate(arrays[2:]):
+        arrays = (np.zeros((BLOCK_STEPS, nu)), np.zeros(nx), np.zeros(self.terms.nb + 1), np.zeros(1))
+        buf.set_arg(0, memoryview(self._xu[:nx]))
+        buf.set_arg(1, memoryview(arrays[0]))
+        for i, a in enumerate(arrays[1:]):
             buf.set_res(i, memoryview(a))
-        return (buf, (keep, blk, one), *arrays)
+        return (buf, (keep, blk), *arrays)
 
     def _bind(self, fn, y: np.ndarray, h: np.ndarray):
         buf, keep = fn.buffer()
@@ -373,7 +376,7 @@ class HardwarePlant(PlantBase):
         """The inputs U (n, nu) of the next n steps (the due commands, the PID's noise, the torque noise,
         the drift), drawn in the order step-by-step stepping draws them; the plant's input part of xu is
         left as the first row's predecessor (the caller writes each row before its step)."""
-        nx, lay, col = self._nx, self._in, self._cols
+        nx, col = self._nx, self._cols
         steps = self._steps
         u = np.empty((n, self._xu.size - nx))
         u[:] = self._xu[nx:]
@@ -393,12 +396,12 @@ class HardwarePlant(PlantBase):
             nom = np.asarray(self.terms.idx_nom) + col["text"].start
             u[:, col["text"]] = self._external
             u[:, nom] += self._rng_torque.normal(0.0, sigma_t, (n, nom.size))
-        every = self._drift_every
+        every, cols = self._drift_every, self._drift_cols
         first = -(-max(steps, 1) // every) * every
         for s in range(first, steps + n, every):
-            self._ou_g.step(), self._ou_k.step(), self._ou_rest.step()
+            self._drift.step()
             self._write_drift()
-            u[s - steps:, col["sg"].start:col["text"].start] = self._xu[lay["sg"].start:lay["text"].start]
+            u[s - steps:, cols.start - nx:cols.stop - nx] = self._xu[cols]
         return u
 
     def step(self, n_steps: int = 1) -> None:
@@ -410,16 +413,14 @@ class HardwarePlant(PlantBase):
         u = self._stage_inputs(n_steps)
         done = 0
         if self._fast and n_steps >= BLOCK_STEPS:
-            buf, _, x0, ub, xb, yb = self._compiled_step()[2]
-            dt = self.config.dt_s
+            buf, _, ub, x_end, y_end, bad = self._compiled_step()[2]
             while n_steps - done >= BLOCK_STEPS and self._substeps == 1:
-                x0[:] = xu[:nx]
                 ub[:] = u[done:done + BLOCK_STEPS]
                 buf._eval()
-                if not yb[:, -1].max() * dt <= RK4_ACCEPT:
+                if bad[0]:
                     break  # a step of the block needs substeps: done step by step below
-                xu[:nx], xu[nx:] = xb[-1], ub[-1]
-                self._last_opening = yb[-1]
+                xu[:nx], xu[nx:] = x_end, ub[-1]
+                self._last_opening = y_end
                 done += BLOCK_STEPS
                 self._steps += BLOCK_STEPS
         for i in range(done, n_steps):
