@@ -372,13 +372,14 @@ class HardwarePlant(PlantBase):
             self.stiff_steps += 1
             self.max_substeps = max(self.max_substeps, m)
 
-    def _stage_inputs(self, n: int) -> np.ndarray:
+    def _stage_inputs(self, n: int, out: np.ndarray | None = None) -> np.ndarray:
         """The inputs U (n, nu) of the next n steps (the due commands, the PID's noise, the torque noise,
-        the drift), drawn in the order step-by-step stepping draws them; the plant's input part of xu is
-        left as the first row's predecessor (the caller writes each row before its step)."""
+        the drift), drawn in the order step-by-step stepping draws them, written into out (n, nu) when
+        given; the plant's input part of xu is left as the first row's predecessor (the caller writes
+        each row before its step)."""
         nx, col = self._nx, self._cols
         steps = self._steps
-        u = np.empty((n, self._xu.size - nx))
+        u = np.empty((n, self._xu.size - nx)) if out is None else out
         u[:] = self._xu[nx:]
         for due, value in self._queue.pop_before(steps + n):
             u[max(due - steps, 0):, col["pd"]] = value
@@ -410,12 +411,14 @@ class HardwarePlant(PlantBase):
         xu, nx = self._xu, self._nx
         if n_steps <= 0:
             return
-        u = self._stage_inputs(n_steps)
         done = 0
         if self._fast and n_steps >= BLOCK_STEPS:
             buf, _, ub, x_end, y_end, bad = self._compiled_step()[2]
+            # one block (a control period at the default rates): staged straight into the block's input
+            u = self._stage_inputs(n_steps, ub if n_steps == BLOCK_STEPS else None)
             while n_steps - done >= BLOCK_STEPS and self._substeps == 1:
-                ub[:] = u[done:done + BLOCK_STEPS]
+                if u is not ub:
+                    ub[:] = u[done:done + BLOCK_STEPS]
                 buf._eval()
                 if bad[0]:
                     break  # a step of the block needs substeps: done step by step below
@@ -423,6 +426,8 @@ class HardwarePlant(PlantBase):
                 self._last_opening = y_end
                 done += BLOCK_STEPS
                 self._steps += BLOCK_STEPS
+        else:
+            u = self._stage_inputs(n_steps)
         for i in range(done, n_steps):
             xu[nx:] = u[i]
             self._advance()
