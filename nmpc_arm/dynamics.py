@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import casadi as ca
 import numpy as np
 
@@ -221,7 +223,7 @@ def casadi_aba(model, name: str = "aba", symmetric: bool = False) -> ca.Function
     symmetric: build each articulated inertia's upper triangle only and carry it to the parent by
     3×3 blocks (rotation, then the shift by the joint offset) instead of a dense 6×6 X^T·I·X: ≈ 25 %
     fewer operations, the same q̈ up to rounding (not the same bits as symmetric=False)."""
-    expr = _aba_expr_symmetric if symmetric else _aba_expr
+    expr = functools.partial(_aba_expr, symmetric=symmetric)
     return _chain_function(model, name, expr, ("q", "v", "tau"), "qdd")
 
 
@@ -232,16 +234,23 @@ def _chain_function(model, name: str, expr, inputs: tuple[str, ...], output: str
     return ca.Function(name, syms, [expr(ch, *syms)], list(inputs), [output])
 
 
-def _aba_expr(ch: _Chain, q, v, tau):
+def _aba_expr(ch: _Chain, q, v, tau, symmetric: bool = False):
+    """q̈ of the ABA; symmetric: symmetric articulated inertias carried to the parent by 3×3 blocks and
+    the joint transforms applied as (R, p) instead of 6×6 matrices (casadi_aba's option)."""
     n = ch.n
-    X, Sv, c, vel, IA, pA = [None] * n, [None] * n, [None] * n, [None] * n, [None] * n, [None] * n
+    X, Rp, Sv, c, vel, IA, pA = [None] * n, [None] * n, [None] * n, [None] * n, [None] * n, [None] * n, [None] * n
+
+    def to_child(i, m):  # liMi⁻¹ on a parent motion m (6,)
+        return ca.vertcat(*ch.motion_to_child(*Rp[i], m[:3], m[3:])) if symmetric else ca.mtimes(X[i], m)
+
     for i in range(n):
         k = ch.idx_v[i]
         R, p = ch.placement(i, q[k])
-        X[i] = _motion_matrix_to_child(R, p)
+        Rp[i] = (R, p)
+        X[i] = None if symmetric else _motion_matrix_to_child(R, p)
         Sv[i] = ca.DM(np.concatenate([np.zeros(3), ch.axes[i]]))
         vj = Sv[i] * v[k]
-        vi = vj if ch.parents[i] < 0 else ca.mtimes(X[i], vel[ch.parents[i]]) + vj
+        vi = vj if ch.parents[i] < 0 else to_child(i, vel[ch.parents[i]]) + vj
         vel[i] = vi
         vl, va = vi[:3], vi[3:]
         # c = v × vj (motion cross product), vj purely angular
@@ -256,7 +265,17 @@ def _aba_expr(ch: _Chain, q, v, tau):
         D[i] = ca.dot(ca.DM(ch.axes[i]), U[i][3:]) + ch.armature[k]
         u[i] = tau[k] - ca.dot(ca.DM(ch.axes[i]), pA[i][3:])
         par = ch.parents[i]
-        if par >= 0:
+        if par >= 0 and symmetric:
+            ud = U[i] / D[i]
+            Ia = ca.SX(6, 6)
+            for r in range(6):
+                for s_ in range(r, 6):
+                    Ia[r, s_] = IA[i][r, s_] - ud[r] * U[i][s_]
+                    Ia[s_, r] = Ia[r, s_]
+            pa = pA[i] + ca.mtimes(Ia, c[i]) + ud * u[i]
+            IA[par] = IA[par] + _inertia_to_parent(*Rp[i], Ia)
+            pA[par] = pA[par] + ca.vertcat(*ch.force_to_parent(*Rp[i], pa[:3], pa[3:]))
+        elif par >= 0:
             Ia = IA[i] - ca.mtimes(U[i], U[i].T) / D[i]
             pa = pA[i] + ca.mtimes(Ia, c[i]) + U[i] * (u[i] / D[i])
             IA[par] = IA[par] + ca.mtimes([X[i].T, Ia, X[i]])
@@ -266,7 +285,7 @@ def _aba_expr(ch: _Chain, q, v, tau):
     for i in range(n):
         k = ch.idx_v[i]
         ap = a0 if ch.parents[i] < 0 else acc[ch.parents[i]]
-        ai = ca.mtimes(X[i], ap) + c[i]
+        ai = to_child(i, ap) + c[i]
         qdd[k] = (u[i] - ca.dot(U[i], ai)) / D[i]
         acc[i] = ai + Sv[i] * qdd[k]
     return ca.vertcat(*qdd)
@@ -304,52 +323,6 @@ def _inertia_to_parent(R, p, ia):
         for j in range(i, 3):
             br[i, j] = c1[i, j] + pb[i, j] + pb[j, i] + ca.dot(pa[i, :].T, P[j, :].T)
     return ca.vertcat(ca.horzcat(a1, tr), ca.horzcat(tr.T, _sym3(br)))
-
-
-def _aba_expr_symmetric(ch: _Chain, q, v, tau):
-    """_aba_expr with symmetric articulated inertias (casadi_aba(symmetric=True))."""
-    n = ch.n
-    X, Rp, Sv, c, vel, IA, pA = [None] * n, [None] * n, [None] * n, [None] * n, [None] * n, [None] * n, [None] * n
-    for i in range(n):
-        k = ch.idx_v[i]
-        R, p = ch.placement(i, q[k])
-        Rp[i] = (R, p)
-        X[i] = _motion_matrix_to_child(R, p)
-        Sv[i] = ca.DM(np.concatenate([np.zeros(3), ch.axes[i]]))
-        vj = Sv[i] * v[k]
-        vi = vj if ch.parents[i] < 0 else ca.mtimes(X[i], vel[ch.parents[i]]) + vj
-        vel[i] = vi
-        vl, va = vi[:3], vi[3:]
-        c[i] = ca.vertcat(ca.cross(vl, vj[3:]), ca.cross(va, vj[3:]))
-        IA[i] = ca.SX(ca.DM(ch.inertia_matrix(i)))
-        hl, ha = ch.inertia_times(i, vl, va)
-        pA[i] = ca.vertcat(ca.cross(va, hl), ca.cross(va, ha) + ca.cross(vl, hl))
-    U, D, u = [None] * n, [None] * n, [None] * n
-    for i in reversed(range(n)):
-        k = ch.idx_v[i]
-        U[i] = IA[i][:, 3:] @ ca.DM(ch.axes[i])
-        D[i] = ca.dot(ca.DM(ch.axes[i]), U[i][3:]) + ch.armature[k]
-        u[i] = tau[k] - ca.dot(ca.DM(ch.axes[i]), pA[i][3:])
-        par = ch.parents[i]
-        if par >= 0:
-            ud = U[i] / D[i]
-            Ia = ca.SX(6, 6)
-            for r in range(6):
-                for s_ in range(r, 6):
-                    Ia[r, s_] = IA[i][r, s_] - ud[r] * U[i][s_]
-                    Ia[s_, r] = Ia[r, s_]
-            pa = pA[i] + ca.mtimes(Ia, c[i]) + ud * u[i]
-            IA[par] = IA[par] + _inertia_to_parent(*Rp[i], Ia)
-            pA[par] = pA[par] + ca.mtimes(X[i].T, pa)
-    qdd, acc = [None] * n, [None] * n
-    a0 = ca.DM(np.concatenate([-ch.gravity, np.zeros(3)]))
-    for i in range(n):
-        k = ch.idx_v[i]
-        ap = a0 if ch.parents[i] < 0 else acc[ch.parents[i]]
-        ai = ca.mtimes(X[i], ap) + c[i]
-        qdd[k] = (u[i] - ca.dot(U[i], ai)) / D[i]
-        acc[i] = ai + Sv[i] * qdd[k]
-    return ca.vertcat(*qdd)
 
 
 class ArmDynamics:

@@ -9,10 +9,12 @@ true end effector), q_full / v_full (hips and link bends included), opening (the
 over the last step), set_external_torque (tests and disturbances), hardware, trial_scales.
 
 Each step evaluates terms.HardwareTerms.step: compiled into one CasADi function per payload mass
-(backend 'casadi', default) or in numpy with pinocchio.aba (backend 'pinocchio', the reference; the
-two agree to 1e-10, tests/test_hardware_plant.py). Around it, per step in Python: the actuation
-delay's command queue, the PID's sensor noise (drawn in blocks), and every DriftParams.update_s the
-drift processes. Randomness (per-trial draws, drift, PID noise, torque noise) derives from `seed`.
+(backend 'casadi', default: the ABA with symmetric inertias, dynamics.casadi_aba(symmetric=True), built
+for the host's instruction set, codegen host_isa) or in numpy with pinocchio.aba (backend 'pinocchio',
+the reference; the two agree to 1e-11, tests/test_hardware_plant.py). Around it, per step in Python:
+the actuation delay's command queue, the PID's sensor noise (drawn in blocks), and every
+DriftParams.update_s the drift processes (drift.OuBank). Randomness (per-trial draws, drift, PID noise,
+torque noise) derives from `seed`. step(n) runs BLOCK_STEPS steps per compiled call.
 
 Stiffness: the arm's fastest mode depends on the pose (the damping of two joints whose axes nearly
 align acts on almost no inertia: |λ| ≈ 2e5 1/s at shoulder abduction 90°, against ≈ 1.5e3 1/s at the
