@@ -42,6 +42,7 @@ from .pneumatics import ArmPneumatics
 from .pressure_loop import PressureLoop, PressureLoopConfig
 
 PLANT_BACKENDS = ("casadi", "pinocchio")
+_F64 = np.dtype(np.float64)
 
 
 @dataclass(frozen=True)
@@ -116,13 +117,20 @@ class PlantBase:
         self._p_lo, self._p_hi = self.pneumatics.pressure_limits_kpa()
         self._lo_tol, self._hi_tol = self._p_lo - 1e-9, self._p_hi + 1e-9
 
-    def _receive(self, u_kpa: np.ndarray) -> np.ndarray:
-        """A command u (2·na,) [kPa] checked, counted against the limits and kept as the one sent."""
-        u = check_vector("u_kpa", u_kpa, self._nu)
+    def _receive(self, u_kpa: np.ndarray) -> tuple[np.ndarray, bool]:
+        """(u, inside): a command u (2·na,) [kPa] checked, counted against the limits and kept as the one
+        sent; inside: every entry in [p_min, p_max] (then finite, and no violation to count)."""
+        nu = self._nu
+        if type(u_kpa) is np.ndarray and u_kpa.dtype == _F64 and u_kpa.shape == (nu,):  # the common case
+            u = u_kpa.copy()
+            if np.count_nonzero(np.logical_and(np.greater_equal(u, self._p_lo), np.less_equal(u, self._p_hi))) == nu:
+                self._command = u
+                return u, True
+        u = check_vector("u_kpa", u_kpa, nu)
         self.limit_violations += int(np.count_nonzero(np.less(u, self._lo_tol))
                                      + np.count_nonzero(np.greater(u, self._hi_tol)))
         self._command = u
-        return u
+        return u, False
 
     def set_payload(self, mass_kg: float) -> None:
         """Carry a point mass [kg] at the 'ee' frame (0 releases it)."""
@@ -205,7 +213,7 @@ class Plant(PlantBase):
     # ------------------------------------------------------------------ inputs
     def set_command(self, u_kpa: np.ndarray) -> None:
         """Command bladder pressures u (2·na,) [kPa], held until the next call."""
-        self._pd = self.loop.setpoint(self._receive(u_kpa))
+        self._pd = self.loop.setpoint(self._receive(u_kpa)[0])
 
     # ------------------------------------------------------------------ dynamics
     def _accel(self, q: np.ndarray, v: np.ndarray, p: np.ndarray, tau_dist: np.ndarray | None) -> np.ndarray:

@@ -269,3 +269,30 @@ def test_stepping_in_blocks_equals_stepping_one_step_at_a_time():
         assert np.array_equal(plants[0].opening, plants[1].opening)
         assert np.array_equal(plants[0].trial_scales["gamma"], plants[1].trial_scales["gamma"])
     assert plants[0].steps == 81 and np.max(np.abs(plants[0].q)) > 1e-2
+
+
+@pytest.mark.parametrize("profile", ["ideal", "hardware"])
+def test_float_array_commands_are_counted_against_the_limits_as_any_other_input(profile):
+    """A float64 array takes set_command's fast path (inside [p_min, p_max]: nothing to count or clip);
+    at the limits, within their 1e-9 kPa tolerance and beyond them it counts exactly what the same
+    command given as a list (the general path) counts, and a NaN still raises naming the input."""
+    from nmpc_arm.errors import NonFiniteError
+
+    params = king_louie_arm()
+    lo, hi = make_plant(params, PlantConfig(profile=profile)).pneumatics.pressure_limits_kpa()
+    beyond_hi, beyond_lo = hi.copy(), lo.copy()
+    beyond_hi[0] += 1.0
+    beyond_lo[[1, 4]] -= 1.0
+    for u, expected in ((lo, 0), (hi, 0), (hi + 1e-10, 0), (0.5 * (lo + hi), 0), (beyond_hi, 1), (beyond_lo, 2)):
+        counts = []
+        for given in (np.array(u, dtype=float), list(u)):
+            plant = make_plant(params, PlantConfig(profile=profile))
+            plant.set_command(given)
+            plant.step(4)
+            counts.append(plant.limit_violations)
+            assert np.array_equal(plant.command_kpa, u)
+        assert counts == [expected, expected]
+    bad = 0.5 * (lo + hi)
+    bad[3] = np.nan
+    with pytest.raises(NonFiniteError, match="u_kpa"):
+        make_plant(params, PlantConfig(profile=profile)).set_command(bad)

@@ -90,6 +90,7 @@ class HardwarePlant(PlantBase):
         self._init_drift(rng_trial, rng_drift)
         self._set_pressure_limits()
         self._supply = hw.valve.supply_kpa
+        self._limits_in_supply = bool(np.all(self._p_lo >= 0.0) and np.all(self._p_hi <= self._supply))
         self._queue = CommandQueue(self.terms.actuation_steps)
         self._external = np.zeros(self.terms.nq)
         self._noise_block, self._noise_pos = None, NOISE_BLOCK_STEPS
@@ -195,7 +196,9 @@ class HardwarePlant(PlantBase):
     # ------------------------------------------------------------------ inputs
     def set_command(self, u_kpa: np.ndarray) -> None:
         """Command bladder pressures u (nb,) [kPa]; the PID aims for them after the actuation delay."""
-        pd = np.minimum(np.maximum(self._receive(u_kpa), 0.0), self._supply)  # (np.clip, without its overhead)
+        u, inside = self._receive(u_kpa)
+        # physically clipped to [0, supply] (nothing to clip for a command inside limits within that range)
+        pd = u if inside and self._limits_in_supply else np.minimum(np.maximum(u, 0.0), self._supply)
         if self.terms.actuation_steps:
             self._queue.push(self._steps, pd)
         else:
