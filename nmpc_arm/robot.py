@@ -118,15 +118,27 @@ def check_command(params: ArmParams, u_kpa, name: str = "u_kpa") -> np.ndarray:
 
     ShapeError / NonFiniteError for a wrong shape or NaN/inf; PressureLimitError naming the joint and
     bladder, the value and the limit it breaks for an entry outside [p_min_kpa, p_max_kpa]
-    (COMMAND_TOL_KPA of rounding allowed)."""
-    u = check_vector(name, u_kpa, 2 * params.n_actuated)
-    lo, hi = ArmPneumatics(params).pressure_limits_kpa()
-    bad = np.flatnonzero((u < lo - COMMAND_TOL_KPA) | (u > hi + COMMAND_TOL_KPA))
-    if bad.size:
-        b = int(bad[0])
-        limit = lo[b] if u[b] < lo[b] else hi[b]
-        raise PressureLimitError(bladder_names(params)[b], float(u[b]), float(limit))
-    return u
+    (COMMAND_TOL_KPA of rounding allowed). CommandCheck(params) is the same check with the limits
+    computed once, for a loop that checks every tick."""
+    return CommandCheck(params)(u_kpa, name)
+
+
+class CommandCheck:
+    """check_command for one arm, its limits (2·na,) [kPa] computed once: check(u_kpa, name) → the
+    float copy, or the same errors."""
+
+    def __init__(self, params: ArmParams) -> None:
+        self.params, self.size = params, 2 * params.n_actuated
+        self.p_min_kpa, self.p_max_kpa = ArmPneumatics(params).pressure_limits_kpa()
+        self._lo, self._hi = self.p_min_kpa - COMMAND_TOL_KPA, self.p_max_kpa + COMMAND_TOL_KPA
+
+    def __call__(self, u_kpa, name: str = "u_kpa") -> np.ndarray:
+        u = check_vector(name, u_kpa, self.size)
+        if ((u < self._lo) | (u > self._hi)).any():
+            b = int(np.flatnonzero((u < self._lo) | (u > self._hi))[0])
+            limit = self.p_min_kpa[b] if u[b] < self.p_min_kpa[b] else self.p_max_kpa[b]
+            raise PressureLimitError(bladder_names(self.params)[b], float(u[b]), float(limit))
+        return u
 
 
 class SimulatedRobot:
@@ -150,6 +162,7 @@ class SimulatedRobot:
         x0: np.ndarray | None = None,
     ) -> None:
         self.params = params
+        self._check = CommandCheck(params)
         self.seed = int(seed)
         seq_plant, seq_sensors = np.random.SeedSequence(self.seed).spawn(2)
         self._plant = make_plant(params, plant_config, x0=x0, seed=seq_plant)
@@ -173,7 +186,7 @@ class SimulatedRobot:
 
     def send_command(self, u_kpa: np.ndarray) -> None:
         """check_command, then the plant's pressure loops follow u_kpa (2·na,) [kPa]."""
-        self._plant.set_command(check_command(self.params, u_kpa))
+        self._plant.set_command(self._check(u_kpa))
 
     def poll(self) -> list[Reading]:
         """Readings delivered by now (delivery time <= time_s()) not returned before."""
@@ -219,6 +232,7 @@ class SimulatedRobot:
 
 __all__ = [
     "COMMAND_TOL_KPA",
+    "CommandCheck",
     "Robot",
     "SimulatedRobot",
     "SupportsPayload",

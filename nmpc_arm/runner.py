@@ -45,12 +45,12 @@ import numpy as np
 
 from .actions import ActionQueue, PayloadChange
 from .control.base import Controller, check_estimate, check_goal
-from .errors import NmpcArmError, ParameterError, SensorError, ShapeError, check_vector
+from .errors import NmpcArmError, ParameterError, SensorError, ShapeError
 from .estimation.base import SupportsHealth
 from .logbuffer import LogBuffer, run_metadata
 from .params import ArmParams
 from .plant import PlantConfig
-from .robot import Robot, SimulatedRobot, SupportsPayload, SupportsReadingsLog, SupportsTruth, check_command
+from .robot import CommandCheck, Robot, SimulatedRobot, SupportsPayload, SupportsReadingsLog, SupportsTruth
 from .runlog import RunLog
 from .safety import Supervisor, SupervisorSettings
 from .sensors import SensorConfig
@@ -352,6 +352,7 @@ class _TickLoop:
         self.command_delay, self.period_s, self.t0 = command_delay, period_s, t0
         self.buffer, self.polled, self.actions = buffer, polled, actions
         self.supervisor = supervisor
+        self.check = CommandCheck(self.params)   # check_command, its limits computed once
         self.has_truth = isinstance(robot, SupportsTruth)
         self.health = estimator if isinstance(estimator, SupportsHealth) else None   # once: a Protocol check ~10 µs
         self.p_meas = np.full(2 * self.params.n_actuated, np.nan)
@@ -404,18 +405,25 @@ class _TickLoop:
         for r in delivered:
             if isinstance(r, PressureReading):
                 self.p_meas = r.p_kpa
-        truth = robot.truth() if self.has_truth else None
+        # the truth is for the oracle and the log: with an estimator it is read after the send (the
+        # simulators' truth() is the same until the next plant step or the next receive)
+        truth = robot.truth() if self.has_truth and self.estimator is None else None
         est = self.estimate(t, delivered, truth)
         goal = self.goals.at(t - self.t0)
         step, wall, mode, reason = self.decide(t, est, goal, u_in_force)
-        u = check_vector("controller step u_kpa", step.u_kpa, nb)
-        if self.supervisor is not None:
-            self.supervisor.commanded(u)
+        u = self.check(step.u_kpa, "controller step u_kpa")     # check_command: shape, finite, limits
         if self.command_delay == "none" and self.command_delay_s == 0.0:
-            u_in_force = _send(robot, self.params, u)
+            robot.send_command(u)      # first: the supervisor's and the log's bookkeeping can wait
+            u_in_force = u
+            if self.supervisor is not None:
+                self.supervisor.commanded(u)
         else:
+            if self.supervisor is not None:
+                self.supervisor.commanded(u)
             base = {"none": 0.0, "period": self.controller.dt_s, "solve_time": wall}[self.command_delay]
             self.actions.push_command(t + base + self.command_delay_s, u)
+        if truth is None and self.has_truth:
+            truth = robot.truth()
         if est is None:  # no estimate (SensorError): logged as NaN, degraded
             n = self.params.n_joints
             est = StateEstimate(t, np.full(n, np.nan), np.full(n, np.nan), np.full(nb, np.nan), True)
@@ -438,14 +446,14 @@ class _TickLoop:
             if isinstance(action, PayloadChange):
                 robot.set_payload(action.mass_kg)
             else:
-                u_in_force = _send(robot, self.params, action.u_kpa)
+                u_in_force = _send(robot, self.check, action.u_kpa)
         robot.wait_until(t_next)
         return u_in_force
 
 
-def _send(robot: Robot, params: ArmParams, u_kpa: np.ndarray) -> np.ndarray:
+def _send(robot: Robot, check: CommandCheck, u_kpa: np.ndarray) -> np.ndarray:
     """check_command, send; returns the command now in force."""
-    u = check_command(params, u_kpa, "controller step u_kpa")
+    u = check(u_kpa, "controller step u_kpa")
     robot.send_command(u)
     return u
 

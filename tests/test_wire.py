@@ -213,6 +213,44 @@ while True:
 
 
 @pytest.mark.timeout(90)
+def test_the_robot_takes_a_command_the_moment_it_arrives_not_at_its_next_plant_step(params):
+    """robot-sim waits for its next plant step listening on the command socket: a command that arrives
+    mid-wait is checked, ACKed and in force at once (stamped with its arrival), as a valve driver writes a
+    set-point when it gets one; the wait still ends at its deadline."""
+    from nmpc_arm.wire.server import RobotServer, ServerConfig
+
+    server = RobotServer(params, ServerConfig(bind="tcp://127.0.0.1:0"))
+    ctx = zmq.Context()
+    push = ctx.socket(zmq.PUSH)
+    push.setsockopt(zmq.LINGER, 0)
+    push.connect(server.endpoints[1])
+    u = server.safety.setpoint_kpa + 1.0           # within the 2 kPa slew of one command
+    sent = {}
+
+    def controller():
+        time.sleep(0.05)
+        sent["monotonic"] = time.monotonic()
+        push.send_multipart(m.encode(m.Header(m.Kind.COMMAND, 1, 0.0, 0.0), u))
+
+    try:
+        start = time.monotonic()
+        deadline = start + 0.5                      # a plant step far away
+        thread = threading.Thread(target=controller)
+        thread.start()
+        server._serve_until(deadline)
+        thread.join()
+        ended = time.monotonic()
+        assert server.counters["commands_accepted"] == 1 and server.safety.state == "ACTIVE"
+        assert np.array_equal(server.safety.setpoint_kpa, u)
+        taken = server.epoch_s + server.safety.t_fresh_s   # when the driver took it (monotonic)
+        assert sent["monotonic"] <= taken < deadline - 0.2     # long before the step it takes effect at
+        assert ended >= deadline
+    finally:
+        push.close()
+        ctx.term()
+        server.close()
+
+
 def test_killing_the_controller_process_makes_the_robot_hold_then_vent(params):
     with robot_sim(["--params", ARM, *FIFO]) as rp:
         observer = connect(params, rp.address)

@@ -80,6 +80,7 @@ def realtime_table(payload: dict) -> str:
         cpu = t.get("cpu", {})
         stats = [("wake-up lateness", t["wakeup_lateness"]), ("end-to-end latency", t["latency"]),
                  ("latency: reading → command sent", t.get("latency_to_send", t["latency"])),
+                 ("latency: reading → plant step applying it", t.get("latency_to_plant_step", t["latency"])),
                  ("tick work", t["tick_work"]), ("feedback (step)", t["feedback"]),
                  ("preparation (after send)", t["preparation"])]
         stats += [(f"CPU: {label}", cpu[key]) for key, label in (

@@ -62,24 +62,29 @@ class CommandLimits:
         """Clip u to the slew box around u_prev and to [p_min, p_max]; non-finite entries of u hold
         u_prev (or p_min with no previous command); non-finite entries of u_prev count as p_min.
         Returns (u, changed). The final guarantee: whatever a solver returns, the command sent is
-        finite and within limits."""
+        finite and within limits. (np.maximum then np.minimum: np.clip's values, without its overhead.)"""
+        lo, hi = self.p_min_kpa, self.p_max_kpa
         u = np.array(u_kpa, dtype=float, copy=True).reshape(-1)
-        if u.shape != self.p_min_kpa.shape:
-            raise ShapeError("u_kpa", u.shape, self.p_min_kpa.shape)
+        if u.shape != lo.shape:
+            raise ShapeError("u_kpa", u.shape, lo.shape)
         prev = None
         if u_prev_kpa is not None:
             prev = np.array(u_prev_kpa, dtype=float, copy=True).reshape(-1)
-            if prev.shape != self.p_min_kpa.shape:
-                raise ShapeError("u_prev_kpa", prev.shape, self.p_min_kpa.shape)
-            prev = np.clip(np.where(np.isfinite(prev), prev, self.p_min_kpa), self.p_min_kpa, self.p_max_kpa)
+            if prev.shape != lo.shape:
+                raise ShapeError("u_prev_kpa", prev.shape, lo.shape)
+            finite = np.isfinite(prev)
+            if not finite.all():
+                prev = np.where(finite, prev, lo)
+            prev = np.minimum(np.maximum(prev, lo), hi)
         bad = ~np.isfinite(u)
-        if bad.any():
-            u[bad] = (prev if prev is not None else self.p_min_kpa)[bad]
+        any_bad = bool(bad.any())
+        if any_bad:
+            u[bad] = (prev if prev is not None else lo)[bad]
         out = u
         if prev is not None:
-            out = np.clip(out, prev - self.slew_per_step_kpa, prev + self.slew_per_step_kpa)
-        out = np.clip(out, self.p_min_kpa, self.p_max_kpa)
-        changed = bool(bad.any() or np.any(np.abs(out - u) > 1e-9))
+            out = np.minimum(np.maximum(out, prev - self.slew_per_step_kpa), prev + self.slew_per_step_kpa)
+        out = np.minimum(np.maximum(out, lo), hi)
+        changed = any_bad or bool((np.abs(out - u) > 1e-9).any())
         return out, changed
 
 
@@ -101,6 +106,12 @@ def check_goal(params: ArmParams, goal_rad: np.ndarray) -> np.ndarray:
     """Validate a goal (na,) for the actuated joints: finite and within joint limits, else raise."""
     goal = real_array("goal_rad", goal_rad).reshape(-1)
     idx = params.actuated_indices
+    if goal.shape == (len(idx),):      # the usual case at once: every entry within its limits (NaN is not)
+        joints = params.joints
+        lo = np.array([joints[i].q_min_rad for i in idx])
+        hi = np.array([joints[i].q_max_rad for i in idx])
+        if ((goal >= lo) & (goal <= hi)).all():
+            return goal
     if goal.shape != (len(idx),):
         raise ShapeError("goal_rad", goal.shape, (len(idx),))
     if not np.all(np.isfinite(goal)):
@@ -115,6 +126,12 @@ def check_goal(params: ArmParams, goal_rad: np.ndarray) -> np.ndarray:
 def check_estimate(params: ArmParams, estimate: StateEstimate) -> None:
     """Raise on wrong shapes or non-finite values in an estimate."""
     n, na = params.n_joints, params.n_actuated
+    q, v, p = estimate.q_rad, estimate.v_rad_s, estimate.p_kpa
+    if (type(q) is np.ndarray and type(v) is np.ndarray and type(p) is np.ndarray     # the usual case at once
+            and q.dtype.kind == v.dtype.kind == p.dtype.kind == "f"
+            and q.shape == v.shape == (n,) and p.shape == (2 * na,)
+            and np.isfinite(q).all() and np.isfinite(v).all() and np.isfinite(p).all()):
+        return
     checks = (("q_rad", estimate.q_rad, (n,)), ("v_rad_s", estimate.v_rad_s, (n,)),
               ("p_kpa", estimate.p_kpa, (2 * na,)))
     for name, arr, shape in checks:

@@ -10,6 +10,7 @@ step() does it first, so the commands are the same either way, bit for bit.
 
 from __future__ import annotations
 
+import inspect
 import time
 from collections.abc import Callable
 
@@ -22,11 +23,16 @@ from .base import Controller, check_estimate
 class DeferredPreparation:
     """Controller protocol around a two-phase controller `inner` (feedback(x0, goal), prepare()):
     step() = feedback; prepare() = the inner preparation, timed. The step's info carries the inner
-    feedback's info plus prepare_s / model_s / condense_s of the preparation that preceded it."""
+    feedback's info plus prepare_s / model_s / condense_s of the preparation that preceded it. A feedback
+    that takes defer_rollout (RealtimeNmpc) leaves its rollout to the preparation: the step's x_pred is
+    then None."""
 
     def __init__(self, inner) -> None:
         self.inner, self.name, self.dt_s = inner, inner.name, inner.dt_s
         self.params = getattr(inner, "params", None)
+        # a feedback that can leave its rollout to the preparation (RealtimeNmpc): the command leaves sooner
+        self._feedback_kw = ({"defer_rollout": True}
+                             if "defer_rollout" in inspect.signature(inner.feedback).parameters else {})
         self._pending = False
         self._prep: dict = {}
 
@@ -48,7 +54,7 @@ class DeferredPreparation:
         t0 = time.perf_counter()
         if self.params is not None:
             check_estimate(self.params, estimate)
-        out = self.inner.feedback(estimate.state_vector(), goal_rad)
+        out = self.inner.feedback(estimate.state_vector(), goal_rad, **self._feedback_kw)
         self._pending = True
         info = {**out.info, **self._prep}
         return ControlStep(out.u_kpa, out.x_pred, out.status, time.perf_counter() - t0, out.iterations,

@@ -190,6 +190,7 @@ class RealtimeNmpc:
         self._plan: np.ndarray | None = None     # (N, nu) last planned commands, [0] = next to send
         self._u_prev: np.ndarray | None = None   # the command in force
         self._have_pred = False                  # io['XP'], io['AP'] hold the last solution's prediction
+        self._rollout_pending = False            # ... once the deferred rollout has run (prepare)
         self._x0: np.ndarray | None = None
         self._recover = False   # set after a failed step: the next step re-initialises (reset) first
         self._fail_streak = 0   # consecutive failed steps (a fresh QP on the 1st, 2nd, 4th, 8th, ...)
@@ -419,6 +420,8 @@ class RealtimeNmpc:
     @property
     def plan(self) -> np.ndarray | None:
         """The last planned commands (N, nu) [kPa], row 0 the next to send (a copy; None without one)."""
+        if self._rollout_pending:
+            self._complete_rollout()
         return None if self._plan is None else self._plan.copy()
 
     @property
@@ -480,7 +483,7 @@ class RealtimeNmpc:
         u_prev = estimate.p_kpa if u_prev is None else u_prev
         self._u_prev = np.clip(u_prev, self.limits.p_min_kpa, self.limits.p_max_kpa)
         self._recover, self._fail_streak = False, 0
-        self._plan, self._have_pred, self._x0 = None, False, x0
+        self._plan, self._have_pred, self._x0, self._rollout_pending = None, False, x0, False
         self._io["XB"][:] = x0[:, None]
         self._io["AB"][:] = 0.0
         self._make_qp()  # a fresh qpOASES memory: no hot start from the previous run's working set
@@ -521,7 +524,7 @@ class RealtimeNmpc:
         self._x0 = estimate.state_vector()
         io["XB"][:] = self._x0[:, None]
         io["AB"][:] = 0.0
-        self._have_pred, self._recover = False, False
+        self._have_pred, self._recover, self._rollout_pending = False, False, False
         self.prepare(shift=False)
 
     def _note_outcome(self, failed: bool) -> None:
@@ -533,7 +536,7 @@ class RealtimeNmpc:
         """The step after an exception inside the solver: hold the command in force (within limits),
         report it, and start afresh (new QP, relinearised at the estimate) on the next step."""
         self._note_outcome(True)
-        self._plan, self._have_pred = None, False
+        self._plan, self._have_pred, self._rollout_pending = None, False, False
         held = self._u_prev if self._u_prev is not None else self.limits.p_min_kpa
         u, changed = self.limits.enforce(held, held)
         self._u_prev = u
@@ -554,9 +557,11 @@ class RealtimeNmpc:
         return out
 
     # ------------------------------------------------------------------ the two phases
-    def feedback(self, x0: np.ndarray, goal_rad: np.ndarray) -> ControlStep:
+    def feedback(self, x0: np.ndarray, goal_rad: np.ndarray, *, defer_rollout: bool = False) -> ControlStep:
         """Feedback phase: the command for the measured state x0 (nx,) and goal (na,) [rad] (checked
-        against the joint limits) from the prepared QP, then the rollout of its predicted trajectory.
+        against the joint limits) from the prepared QP, then the rollout of its predicted trajectory
+        (defer_rollout: left to the next prepare(), which needs it first, so that the command leaves
+        sooner; x_pred is then None and the plan is formed there: the commands are the same).
         info: latency_s (x0 in → command out), qp_s, qp_iterations (qpOASES working-set changes),
         enforce_changed, slack_max_rad."""
         t0 = time.perf_counter()
@@ -594,12 +599,11 @@ class RealtimeNmpc:
             fallback = True
         u, changed = self.limits.enforce(u_raw, u_prev)
         latency = time.perf_counter() - t0
-        if ok:
-            self._rollout.eval()
-            x_pred = io["XP"].T.copy()
-            self._plan = io["UP"].T.copy()
-        else:
-            x_pred = None
+        x_pred = None
+        if ok and defer_rollout:
+            self._rollout_pending = True
+        elif ok:
+            x_pred = self._complete_rollout()
         self._have_pred = ok
         self._u_prev, self._x0 = u, x0
         info = {"latency_s": latency, "qp_s": qp_s, "qp_iterations": int(stats.get("iter_count", -1)),
@@ -616,12 +620,22 @@ class RealtimeNmpc:
             self._terminal_goal = goal_rad.copy()
         io["z_ref"][:] = self._terminal.reference(goal_rad, io["tau_ext"])
 
+    def _complete_rollout(self) -> np.ndarray:
+        """The rollout of the last solved QP (predicted states and the plan); returns the states (N+1, nx)."""
+        io = self._io
+        self._rollout.eval()
+        self._plan = io["UP"].T.copy()
+        self._rollout_pending = False
+        return io["XP"].T.copy()
+
     def prepare(self, shift: bool = True) -> dict:
         """Preparation phase: linearisation points from the last prediction (shifted by one step, or
         itself with shift=False: a further SQP iteration for the same instant), then the compiled model
         and condensing calls; the command in force is the last one sent. Returns {'model_s',
         'condense_s'} [s]."""
         io = self._io
+        if self._rollout_pending:     # feedback(defer_rollout=True) left it here
+            self._complete_rollout()
         if self._have_pred:
             if shift and self._shift is not None:   # graded grid: the prediction at t_k + dt_s
                 i0, i1, wt = self._shift

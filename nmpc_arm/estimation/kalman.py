@@ -92,6 +92,7 @@ class JointKalman:
     def __init__(self, n: int, settings: KalmanSettings) -> None:
         self.n, self.settings = int(n), settings
         self.k = settings.order
+        self._h = np.eye(self.k)[0]      # H = [1, 0, ...]: the angle is measured
         self.t_s = 0.0
         self.x = np.zeros((self.n, self.k))
         self.P = np.zeros((self.n, self.k, self.k))
@@ -130,7 +131,7 @@ class JointKalman:
             return self.x.copy(), self.P.copy()
         f, q = self.settings.transition(dt)
         x = self.x @ f.T
-        p = np.einsum("ij,njk,lk->nil", f, self.P, f) + q
+        p = f @ self.P @ f.T + q          # F P Fᵀ per joint (broadcast matmul: no einsum set-up per call)
         return x, p
 
     def predict(self, t_s: float) -> None:
@@ -150,8 +151,8 @@ class JointKalman:
         innov = np.asarray(z_rad, float)[idx] - self.x[idx, 0]
         self.x[idx] += gain * innov[:, None]
         # Joseph form keeps P symmetric positive definite.
-        ikh = np.eye(self.k)[None] - gain[:, :, None] * np.eye(self.k)[0][None, None, :]
-        self.P[idx] = (np.einsum("nij,njk,nlk->nil", ikh, p, ikh)
+        ikh = np.eye(self.k) - gain[:, :, None] * self._h
+        self.P[idx] = (ikh @ p @ ikh.transpose(0, 2, 1)
                        + np.asarray(r_rad2, float)[idx, None, None] * gain[:, :, None] * gain[:, None, :])
 
 
@@ -495,6 +496,16 @@ class FilteredJointEstimator:
         in_rate = in_range & (step <= g.p_rate_kpa_per_s * (tr - self._t_p_valid) + g.p_step_kpa)
         frozen = self._p_frozen.update(tr, p[:, None])
         ok = in_rate & ~frozen
+        if np.count_nonzero(ok) == ok.size:     # every channel accepted (the usual case): whole arrays
+            if self.pressure_tau_s > 0.0:
+                w = 1.0 - np.exp(-(tr - self._t_p_valid) / self.pressure_tau_s)
+                self._p_kpa += w * (p - self._p_kpa)
+            else:
+                self._p_kpa[:] = p
+            self._p_accepted[:] = p
+            self._t_p_valid[:] = tr
+            self._t_p_reading = self._t_p_fused = tr
+            return None
         if self.pressure_tau_s > 0.0:
             w = 1.0 - np.exp(-(tr - self._t_p_valid) / self.pressure_tau_s)
             self._p_kpa[ok] += w[ok] * (p[ok] - self._p_kpa[ok])

@@ -18,8 +18,8 @@ Timing figures of the wall-clock run (ZmqRobot's records):
   deadline misses: ticks whose work (poll, estimator, feedback, send, preparation, logging) ended after
     the next tick was due (wait_until entered late), and their share of the ticks;
   wake-up jitter: how late each tick started against its due time (p50 / p99 / max);
-  end-to-end latency: the newest reading leaving the robot → the robot applying the command (and its
-    client part: → the command sent);
+  end-to-end latency: the newest reading leaving the robot → the robot taking the command (and its
+    client part: → the command sent; and → the simulated plant's next 1/1200 s step, which applies it);
   tick work (a wake-up to the next wait), feedback (the runner's step time), preparation;
   late / stale readings, dropped messages, unanswered commands (Accounting), the robot's late plant steps;
   CPU time (what the machine's load does not change): the controller process's per tick, the main
@@ -194,6 +194,7 @@ def timing_figures(robot, first_wait: int, misses_before: int, feedback_s: np.nd
             "wakeup_lateness": solve_time_stats(waits[on_time, 2] - waits[on_time, 0]),
             "latency": solve_time_stats(robot.latencies_s()),
             "latency_to_send": solve_time_stats(robot.send_latencies_s()),
+            "latency_to_plant_step": solve_time_stats(robot.plant_latencies_s()),
             "tick_work": solve_time_stats(work),
             "feedback": solve_time_stats(feedback_s),
             "preparation": solve_time_stats(np.asarray(robot.after_send_s)),

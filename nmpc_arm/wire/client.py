@@ -21,7 +21,8 @@ zmq.poll, so it wakes as messages arrive), and checks each:
 Commands carry a sequence number and the newest delivered reading (ref_seq, ref_s); the robot answers
 every command with ACK (applied: the plant time it takes effect, the wall time it was applied) or REFUSED
 (with the reason). End-to-end latency = ACK's sent_s − the command's ref_s: from the newest reading
-leaving the robot to the command applied. wait_until counts a missed deadline when it is entered after its
+leaving the robot to the command taken by the driver (robot-sim takes a command the moment it arrives;
+its plant applies it at its next 1/1200 s step: plant_latencies_s). wait_until counts a missed deadline when it is entered after its
 target (the tick's work overran the period) and records every wake-up's lateness (jitter).
 
 after_send: an optional callable run right after each command has left (e.g. the RTI controller's
@@ -53,7 +54,7 @@ import zmq
 
 from ..errors import WireError
 from ..params import ArmParams
-from ..robot import TrueState, bladder_names, check_command
+from ..robot import CommandCheck, TrueState, bladder_names
 from ..signals import Reading
 from . import messages as m
 from .pacing import fifo_io_threads
@@ -149,6 +150,7 @@ class ZmqRobot:
         if not match:
             raise WireError("address", address, "tcp://HOST:PORT")
         self.params, self.address = params, address
+        self._check = CommandCheck(params)      # check_command with the limits computed once
         self.stale_after_s, self.late_after_s = float(stale_after_s), float(late_after_s)
         self.shed_after_s = None if shed_after_s is None else float(shed_after_s)
         self.after_send = after_send
@@ -334,7 +336,7 @@ class ZmqRobot:
         after_send, if set. A command the socket cannot take is counted and logged, not raised. WireError
         once the robot has reported a vent or an e-stop (it refuses commands until rearm())."""
         self.cpu_marks.append((CPU_SEND, time.thread_time()))
-        u = check_command(self.params, u_kpa)
+        u = self._check(u_kpa)
         if self.safe_reason is not None:
             raise WireError("robot state", "SAFE", f"ACTIVE: the robot went to its safe set ({self.safe_reason}); "
                             "rearm() it and reset the controller from its set-point")
@@ -428,6 +430,13 @@ class ZmqRobot:
         """End-to-end latency [s] of each applied command with a reference reading: the robot's applied
         time − ref_s (the newest delivered reading's publish time)."""
         out = [self.acks[q][1] - ref for q, _, ref in self.sent if q in self.acks and math.isfinite(ref)]
+        return np.asarray(out, dtype=float)
+
+    def plant_latencies_s(self) -> np.ndarray:
+        """End-to-end latency [s] to the plant step that applies each command (ACK's stamp_s, robot-sim's
+        plant time, − ref_s): what latencies_s() adds up to at the simulated plant's 1/1200 s zero-order
+        hold; a real valve driver writes the set-point when it takes it."""
+        out = [self.acks[q][0] - ref for q, _, ref in self.sent if q in self.acks and math.isfinite(ref)]
         return np.asarray(out, dtype=float)
 
     def send_latencies_s(self) -> np.ndarray:

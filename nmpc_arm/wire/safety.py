@@ -28,7 +28,7 @@ import numpy as np
 from ..errors import NmpcArmError, ParameterError
 from ..params import ArmParams
 from ..pneumatics import ArmPneumatics
-from ..robot import bladder_names, check_command
+from ..robot import CommandCheck, bladder_names, check_command
 
 STATES = ("IDLE", "ACTIVE", "HOLD", "SAFE")
 
@@ -88,7 +88,8 @@ class DriverSafety:
         self.params, self.config = params, config
         self.safe_kpa = config.safe_set(params)
         self.max_step_kpa = ArmPneumatics(params).slew_kpa_per_s() * config.command_period_s
-        self.setpoint_kpa = check_command(params, setpoint_kpa, "initial set-point")
+        self._check = CommandCheck(params)
+        self.setpoint_kpa = self._check(setpoint_kpa, "initial set-point")
         self.state = "IDLE"
         self.t_fresh_s = float(t_s)     # last valid command (or start / reset)
         self._t_check_s = float(t_s)    # the watchdog's previous check
@@ -108,7 +109,7 @@ class DriverSafety:
             self._event(t_s, "refused", reason)
             return False, reason
         try:
-            u = check_command(self.params, u_kpa, "command")
+            u = self._check(u_kpa, "command")
         except NmpcArmError as exc:
             reason = str(exc)
             self._event(t_s, "refused", reason)

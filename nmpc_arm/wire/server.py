@@ -8,11 +8,12 @@ sensor's latency, on the plant grid, as SimulatedRobot.poll delivers them). One 
   2. drain the command socket: COMMAND → DriverSafety (limits, slew; ACK or REFUSED), ESTOP, VENT, RESET,
      STATUS_REQUEST (STATUS at once);
   3. the watchdog (DriverSafety.update, on the wall clock); the set-point in force goes to the plant;
-  4. one plant step to t_{k+1}, the sensors sample; sleep until t_{k+1}.
+  4. one plant step to t_{k+1}, the sensors sample; wait until t_{k+1}, handling each command the moment
+     it arrives (ACK at once; its set-point is in force from step k+1: the plant's zero-order hold).
 The robot clock is time.monotonic() − epoch (epoch: monotonic at plant time 0, in STATUS; the server takes
 one plant step before it starts the clock, to load the compiled step), so a client on the same host reads
 the same clock. The driver-side safety runs on that wall clock, as a real driver's would: commands are
-fresh by when they arrive (a drain at each plant step), whatever the plant's time. When the process falls
+fresh by when they arrive (drained as they arrive), whatever the plant's time. When the process falls
 behind the wall clock it steps without sleeping until it catches up (plant time then runs faster than the
 wall clock: a watchdog on plant time would trip on a controller that sent at its rate all along), and
 counts those steps as late (STATUS 'late_steps', 'max_lag_s', an 'overrun' event at most once a second).
@@ -29,6 +30,7 @@ import json
 import math
 import os
 import re
+import select
 import socket
 import threading
 import time
@@ -120,6 +122,7 @@ class RobotServer:
         except zmq.ZMQError as exc:
             self.close()
             raise WireError("bind", f"{pub_at}, {pull_at}", f"free addresses ({exc})") from None
+        self._pull_fd = (self._pull.getsockopt(zmq.FD),)    # readable when the socket's events may have changed
         self.endpoints = (self._pub.getsockopt_string(zmq.LAST_ENDPOINT),
                           self._pull.getsockopt_string(zmq.LAST_ENDPOINT))
         self.epoch_s = time.monotonic()
@@ -231,9 +234,13 @@ class RobotServer:
             c["commands_refused"] += 1
             self._send(m.encode(m.Header(m.Kind.REFUSED, self._next(), plant_t, t_s, h.seq, h.ref_s), reason))
 
-    def _drain(self, t_s: float) -> None:
+    def _drain(self, t_s: float) -> int:
+        """Handle every message waiting on the command socket at wall time t_s; returns how many."""
+        n = 0
         while (frames := m.receive_waiting(self._pull)) is not None:
             self._handle(frames, t_s)
+            n += 1
+        return n
 
     def _note_lag(self, t_s: float, lag_s: float) -> None:
         c = self.counters
@@ -245,6 +252,23 @@ class RobotServer:
                 self._event(t_s, "overrun", f"{self._overruns_unlogged} plant steps started more than one step "
                                             f"late (this one by {1e3 * lag_s:.2f} ms)")
                 self._overruns_unlogged, self._t_overrun_logged = 0, t_s
+
+    def _serve_until(self, deadline_monotonic_s: float) -> None:
+        """Wait for the wall clock to reach deadline_monotonic_s (time.monotonic()), taking each command the
+        moment it arrives: drained, checked, answered (ACK's sent_s is its arrival) and its set-point in
+        force for the plant's next step, as a valve driver writes a set-point when it gets one rather
+        than at its own next cycle. select() on the socket's notification descriptor sleeps with
+        sub-millisecond timeouts (zmq.poll's are whole milliseconds); the descriptor is edge-triggered,
+        so the socket's events are read (receive_waiting) before every sleep."""
+        while True:
+            now = time.monotonic()
+            if now >= deadline_monotonic_s:
+                return
+            if self._drain(now - self.epoch_s):
+                self.safety.update(now - self.epoch_s)
+                self._flush_safety_events()
+                continue
+            select.select(self._pull_fd, (), (), deadline_monotonic_s - now)
 
     # ---------------------------------------------------------------------------------------- the loop
     def run(self, stop: threading.Event | None = None) -> dict:
@@ -266,9 +290,7 @@ class RobotServer:
                 t_k = robot.time_s()
                 if self.config.duration_s is not None and t_k >= self.config.duration_s - 1e-9:
                     break
-                left = self.epoch_s + t_k - time.monotonic()
-                if left > 0.0:
-                    time.sleep(left)
+                self._serve_until(self.epoch_s + t_k)
                 now = self.now_s()
                 self._note_lag(now, now - t_k)
                 for r in pending:
