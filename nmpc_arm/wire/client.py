@@ -22,8 +22,9 @@ Commands carry a sequence number and the newest delivered reading (ref_seq, ref_
 every command with ACK (applied: the plant time it takes effect, the wall time it was applied) or REFUSED
 (with the reason). End-to-end latency = ACK's sent_s − the command's ref_s: from the newest reading
 leaving the robot to the command taken by the driver (robot-sim takes a command the moment it arrives;
-its plant applies it at its next 1/1200 s step: plant_latencies_s). wait_until counts a missed deadline when it is entered after its
-target (the tick's work overran the period) and records every wake-up's lateness (jitter).
+its plant applies it at its next 1/1200 s step: plant_latencies_s). wait_until counts a missed deadline
+when it is entered after its target (the tick's work overran the period) and records every wake-up's
+lateness (jitter).
 
 after_send: an optional callable run right after each command has left (e.g. the RTI controller's
 preparation phase: control.phases.split_phases), so its time overlaps the wait for the next readings.
