@@ -111,7 +111,7 @@ def check_vector(name: str, value, size: int) -> np.ndarray:
     a = real_array(name, value)
     if a.shape != (size,):
         raise ShapeError(name, a.shape, (size,))
-    if not np.all(np.isfinite(a)):
+    if not np.isfinite(a).all():
         raise NonFiniteError(name, a)
     return a
 

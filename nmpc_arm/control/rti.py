@@ -571,7 +571,7 @@ class RealtimeNmpc:
         x0 = np.asarray(x0, dtype=float).reshape(-1)
         if x0.shape != (self.nx,):
             raise ShapeError("x0", x0.shape, (self.nx,))
-        if not np.all(np.isfinite(x0)):
+        if not np.isfinite(x0).all():
             raise NonFiniteError("x0", x0)
         goal_rad = check_goal(self.params, goal_rad)
         io["x0"][:] = x0
@@ -585,7 +585,7 @@ class RealtimeNmpc:
         qp_s = time.perf_counter() - tq
         z = io["z"]
         u_prev = io["u_prev"].copy()      # the command in force when this QP was prepared
-        ok = bool(stats.get("success", False)) and bool(np.all(np.isfinite(z)))
+        ok = bool(stats.get("success", False)) and bool(np.isfinite(z).all())
         if ok:
             u_raw, status, fallback = u_prev + z[:self.nu], "ok", False
         else:

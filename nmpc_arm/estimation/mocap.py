@@ -166,7 +166,7 @@ class MocapEstimator(FilteredJointEstimator):
         rows = np.arange(len(self.frames)) if valid is None else np.flatnonzero(np.asarray(valid, dtype=bool))
         if rows.size == 0:
             raise ParameterError("valid", valid, "at least one valid row", "MocapEstimator.fit_angles")
-        if not np.all(np.isfinite(quat[rows])):
+        if not np.isfinite(quat[rows]).all():
             raise NonFiniteError("quat_xyzw", quat[rows])
         q = np.array(q0_rad, dtype=float).reshape(-1)
         if q.shape != (self.n,):
@@ -241,7 +241,7 @@ class MocapEstimator(FilteredJointEstimator):
         if not ok.any():
             return "frozen" if frozen.any() else "invalid"
         fit = self.fit_angles(rows, x_prior[:, 0], ok)
-        if not np.all(np.isfinite(fit.q_rad)) or float(fit.residual_rad.max()) > self.max_residual_rad:
+        if not np.isfinite(fit.q_rad).all() or float(fit.residual_rad.max()) > self.max_residual_rad:
             return "invalid"
         if fit.information_inv is not None:
             info_inv = fit.information_inv
@@ -281,6 +281,8 @@ def _information(jac: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     if lam[-1] <= 0.0:
         return np.zeros(n, dtype=bool), np.zeros(n)
     kept = lam > _RANK_TOL**2 * lam[-1]
+    if np.count_nonzero(kept) == n:                 # full rank (every frame seen): no selections needed
+        return np.ones(n, dtype=bool), (vec ** 2) @ (1.0 / lam)
     null = vec[:, ~kept]
     observable = np.linalg.norm(null, axis=1) < 1e-6 if null.size else np.ones(n, dtype=bool)
     return observable, (vec[:, kept] ** 2) @ (1.0 / lam[kept])
