@@ -134,6 +134,8 @@ class Supervisor:
         joints = params.actuated_joints()
         self._alpha = np.repeat([j.alpha_per_s for j in joints], 2)
         self._beta = np.repeat([j.beta_per_s for j in joints], 2)
+        self._decaying = self._alpha > 0.0                             # the exact step's two forms, per channel
+        self._alpha_or_1 = np.where(self._decaying, self._alpha, 1.0)
         self._q_lo, self._q_hi = params.q_limits_rad
         self._hardware_model = None
         if params.hardware is not None:
@@ -231,9 +233,11 @@ class Supervisor:
             self._p_model = self._hardware_model.advance(t, u, q, v).copy()
         elif dt > 0.0:
             a = self._alpha
-            u = np.where(np.isfinite(u), u, self._u_last)
+            finite = np.isfinite(u)
+            if not finite.all():
+                u = np.where(finite, u, self._u_last)
             decay = np.exp(-a * dt)
-            gain = np.where(a > 0.0, self._beta * (1.0 - decay) / np.where(a > 0.0, a, 1.0), self._beta * dt)
+            gain = np.where(self._decaying, self._beta * (1.0 - decay) / self._alpha_or_1, self._beta * dt)
             self._p_model = decay * self._p_model + gain * u
         self._t = max(self._t, t)
 
