@@ -187,6 +187,15 @@ class ArmParams:
     def n_actuated(self) -> int:
         return len(self.actuated_indices)
 
+    @cached_property
+    def actuated_q_limits_rad(self) -> tuple[np.ndarray, np.ndarray]:
+        """(q_min, q_max) [rad] of the actuated joints, each (na,), read only (the per-step goal check)."""
+        lo = np.array([self.joints[i].q_min_rad for i in self.actuated_indices])
+        hi = np.array([self.joints[i].q_max_rad for i in self.actuated_indices])
+        lo.setflags(write=False)
+        hi.setflags(write=False)
+        return lo, hi
+
     @property
     def joint_names(self) -> tuple[str, ...]:
         return tuple(j.name for j in self.joints)

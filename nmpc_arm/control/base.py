@@ -64,22 +64,26 @@ class CommandLimits:
         Returns (u, changed). The final guarantee: whatever a solver returns, the command sent is
         finite and within limits."""
         u = np.array(u_kpa, dtype=float, copy=True).reshape(-1)
-        if u.shape != self.p_min_kpa.shape:
-            raise ShapeError("u_kpa", u.shape, self.p_min_kpa.shape)
+        lo, hi = self.p_min_kpa, self.p_max_kpa
+        if u.shape != lo.shape:
+            raise ShapeError("u_kpa", u.shape, lo.shape)
         prev = None
         if u_prev_kpa is not None:
-            prev = np.array(u_prev_kpa, dtype=float, copy=True).reshape(-1)
-            if prev.shape != self.p_min_kpa.shape:
-                raise ShapeError("u_prev_kpa", prev.shape, self.p_min_kpa.shape)
-            prev = np.clip(np.where(np.isfinite(prev), prev, self.p_min_kpa), self.p_min_kpa, self.p_max_kpa)
+            prev = np.asarray(u_prev_kpa, dtype=float).reshape(-1)
+            if prev.shape != lo.shape:
+                raise ShapeError("u_prev_kpa", prev.shape, lo.shape)
+            if not np.isfinite(prev).all():
+                prev = np.where(np.isfinite(prev), prev, lo)
+            prev = np.minimum(np.maximum(prev, lo), hi)   # = np.clip, without its Python overhead
         bad = ~np.isfinite(u)
-        if bad.any():
-            u[bad] = (prev if prev is not None else self.p_min_kpa)[bad]
+        any_bad = bool(bad.any())
+        if any_bad:
+            u[bad] = (prev if prev is not None else lo)[bad]
         out = u
         if prev is not None:
-            out = np.clip(out, prev - self.slew_per_step_kpa, prev + self.slew_per_step_kpa)
-        out = np.clip(out, self.p_min_kpa, self.p_max_kpa)
-        changed = bool(bad.any() or np.any(np.abs(out - u) > 1e-9))
+            out = np.maximum(np.minimum(out, prev + self.slew_per_step_kpa), prev - self.slew_per_step_kpa)
+        out = np.maximum(np.minimum(out, hi), lo)
+        changed = any_bad or bool((np.abs(out - u) > 1e-9).any())
         return out, changed
 
 
@@ -103,9 +107,12 @@ def check_goal(params: ArmParams, goal_rad: np.ndarray) -> np.ndarray:
     idx = params.actuated_indices
     if goal.shape != (len(idx),):
         raise ShapeError("goal_rad", goal.shape, (len(idx),))
-    if not np.all(np.isfinite(goal)):
+    if not np.isfinite(goal).all():
         raise NonFiniteError("goal_rad", goal)
-    for g, i in zip(goal, idx, strict=True):
+    lo, hi = params.actuated_q_limits_rad
+    if not ((goal < lo) | (goal > hi)).any():
+        return goal
+    for g, i in zip(goal, idx, strict=True):   # name the first joint out of its limits
         j = params.joints[i]
         if not j.q_min_rad <= g <= j.q_max_rad:
             raise GoalOutOfLimitsError(j.name, float(g), (j.q_min_rad, j.q_max_rad))
@@ -118,10 +125,10 @@ def check_estimate(params: ArmParams, estimate: StateEstimate) -> None:
     checks = (("q_rad", estimate.q_rad, (n,)), ("v_rad_s", estimate.v_rad_s, (n,)),
               ("p_kpa", estimate.p_kpa, (2 * na,)))
     for name, arr, shape in checks:
-        a = real_array(f"estimate.{name}", arr)
+        a = arr if isinstance(arr, np.ndarray) and arr.dtype == np.float64 else real_array(f"estimate.{name}", arr)
         if a.shape != shape:
             raise ShapeError(f"estimate.{name}", a.shape, shape)
-        if not np.all(np.isfinite(a)):
+        if not np.isfinite(a).all():
             raise NonFiniteError(f"estimate.{name}", a)
 
 

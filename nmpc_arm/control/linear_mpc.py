@@ -40,6 +40,8 @@ from .qp import condense
 from .settings import MpcSettings
 from .weights import MpcWeights
 
+_NF = 9   # step features per joint: [q̇, q, P0, P1, Pd0_prev, Pd1_prev, w, q_goal, 1]
+
 
 class DecoupledLinearMpc(DecoupledMpcBase):
     """The four-state decoupled MPC (Controller protocol, AcceptsDisturbance); see the module docstring.
@@ -62,16 +64,17 @@ class DecoupledLinearMpc(DecoupledMpcBase):
         self._ones = np.kron(np.ones((N, 1)), np.eye(2))
         w = self.weights
         self._Wdiag = np.tile([w.v_weight, w.q_weight, w.p_weight, w.p_weight], N)
-        # Per-joint condensed data, filled by _build_joint.
-        self._Gx = np.zeros((na, self._nzu, 4))
-        self._Gu = np.zeros((na, self._nzu, 2))
-        self._Gw = np.zeros((na, self._nzu))
-        self._Gg = np.zeros((na, self._nzu))
-        self._G0 = np.zeros((na, self._nzu))
-        self._Phi = np.zeros((na, 4 * N, 4))
-        self._Gam1 = np.zeros((na, 4 * N, 2))
-        self._Gamw = np.zeros((na, 4 * N))
+        # Per-joint condensed data, filled by _build_joint: one affine map per joint from the step's features
+        # f = [q̇, q, P0, P1, Pd0_prev, Pd1_prev, w, q_goal, 1] (_NF) to [QP gradient (nu); free response
+        # (4N)] (the rest of the step is a few in-place vector operations: no per-joint Python).
+        self._F = np.zeros((na, self._nzu + 4 * N, _NF))
         self._GamL = np.zeros((na, 4 * N, self._nzu))
+        # Step buffers, written in place each step (constant parts set here).
+        self._feat = np.zeros((na, _NF, 1))
+        self._feat[:, -1] = 1.0
+        self._g = self._gradient(np.zeros((na, self._nzu)))
+        self._lba, self._uba = self._bounds(np.zeros((na, self._nzu)), np.zeros((na, self._nzu)), np.zeros((na, N)))
+        self._q_rows = slice(self._nzu, self._nzu + N), slice(self._nzu + N, self._nzu + 2 * N)
 
     # ------------------------------------------------------------------ model / QP data
     def _build_joint(self, k: int, q_lin: float, inertia: float) -> None:
@@ -88,36 +91,46 @@ class DecoupledLinearMpc(DecoupledMpcBase):
         gam1 = gam_u @ self._ones
         e_q = np.tile([0.0, 1.0, 0.0, 0.0], N)
         e_p = np.tile([0.0, 0.0, 1.0, 1.0], N)
-        self._Gx[k], self._Gu[k], self._Gw[k] = M @ phi, M @ gam1, M @ gam_w
-        self._Gg[k], self._G0[k] = -M @ e_q, -wts.p_target_kpa * (M @ e_p)
-        self._Phi[k], self._Gam1[k], self._Gamw[k], self._GamL[k] = phi, gam1, gam_w, gam_l
+        nu = self._nzu
+        F = self._F[k]
+        F[:nu, :4], F[:nu, 4:6], F[:nu, 6] = M @ phi, M @ gam1, M @ gam_w
+        F[:nu, 7], F[:nu, 8] = -M @ e_q, -wts.p_target_kpa * (M @ e_p)
+        F[nu:, :4], F[nu:, 4:6], F[nu:, 6] = phi, gam1, gam_w   # free response: no goal, no constant
+        self._GamL[k] = gam_l
         self._set_joint_qp(k, M @ gam_l + 2.0 * wts.du_weight * np.eye(2 * N), gam_l[1::4])
 
     # ------------------------------------------------------------------ protocol
     def step(self, t_s: float, estimate: StateEstimate, goal_rad: np.ndarray) -> ControlStep:
         """One control step: commanded pressures (2·na,) [kPa] for goal_rad (na,) [rad]."""
         t0, goal, rebuilt = self._begin_step(estimate, goal_rad)
-        na, N = self._na, self._N
-        x0 = joint_state_blocks(self.params, estimate)                     # (na, 4)
+        na, N, nu, idx = self._na, self._N, self._nzu, self._idx
         uprev = self._u_prev.reshape(na, 2)
+        f = self._feat[:, :, 0]
+        f[:, 0], f[:, 1] = np.asarray(estimate.v_rad_s, float)[idx], np.asarray(estimate.q_rad, float)[idx]
+        f[:, 2:4], f[:, 4:6] = np.asarray(estimate.p_kpa, float).reshape(na, 2), uprev
         if self.settings.gravity_feedforward:
-            w = -self._terms.gravity(estimate.q_rad)[self._idx]
+            f[:, 6] = self._disturbance[idx] - self._terms.gravity(estimate.q_rad)[idx]
         else:
-            w = np.zeros(na)
-        w = w + self._disturbance[self._idx]                               # set_disturbance (0 by default)
-        g = self._gradient(np.einsum("jik,jk->ji", self._Gx, x0) + np.einsum("jik,jk->ji", self._Gu, uprev)
-                           + self._Gw * w[:, None] + self._Gg * goal[:, None] + self._G0)
-        xfree = (np.einsum("jik,jk->ji", self._Phi, x0) + np.einsum("jik,jk->ji", self._Gam1, uprev)
-                 + self._Gamw * w[:, None])                                # (na, 4N) with ΔU = 0
+            f[:, 6] = self._disturbance[idx]                                  # set_disturbance (0 by default)
+        f[:, 7] = goal
+        out = np.matmul(self._F, self._feat)[:, :, 0]                         # (na, nu + 4N)
+        xfree = out[:, nu:]                                                    # (na, 4N) with ΔU = 0
+        g, lba, uba = self._g, self._lba, self._uba
+        g[:, :-1] = out[:, :nu]
         up_t = np.tile(uprev, (1, N))
-        lba, uba = self._bounds(self._p_lo - up_t, self._p_hi - up_t, xfree[:, 1::4])
+        np.subtract(self._p_lo, up_t, out=lba[:, :nu])
+        np.subtract(self._p_hi, up_t, out=uba[:, :nu])
+        q_free = xfree[:, 1::4]
+        lo_rows, hi_rows = self._q_rows
+        np.subtract(self._q_lo, q_free, out=lba[:, lo_rows])
+        np.subtract(self._q_hi, q_free, out=uba[:, hi_rows])
         res = self._solve_qp(g, lba, uba, self._lbx, self._ubx)
-        du = np.nan_to_num(res.z[:, :-1])
-        plan = up_t + np.einsum("ik,jk->ji", self._L, du)                   # (na, 2N)
+        du = res.z[:, :-1] if res.success.all() else np.nan_to_num(res.z[:, :-1])
+        plan = up_t + du @ self._L.T                                            # (na, 2N)
         u, status = self._choose_plan(res, plan.reshape(na, N, 2), uprev)
         u_cmd, clipped = self.limits.enforce(u.reshape(-1), self._u_prev)
         self._u_prev = u_cmd
         xj = np.empty((na, N + 1, 4))
-        xj[:, 0] = x0
-        xj[:, 1:] = (xfree + np.einsum("jik,jk->ji", self._GamL, du)).reshape(na, N, 4)
+        xj[:, 0] = f[:, :4]
+        xj[:, 1:] = (xfree + np.matmul(self._GamL, du[:, :, None])[:, :, 0]).reshape(na, N, 4)
         return self._result(t0, u_cmd, clipped, full_prediction(self.params, estimate, xj), status, res, rebuilt)

@@ -166,24 +166,24 @@ class DenseQpBatch:
         elif self.solver == "daqp":
             lower = np.concatenate([lbx, lba], axis=1)
             upper = np.concatenate([ubx, uba], axis=1)
+            g = np.ascontiguousarray(g, dtype=float)
             for i, mod in enumerate(self._models):
-                gi = np.ascontiguousarray(g[i])
                 if not self._setup_done[i]:
-                    mod.setup(self._H[i], gi, self._A[i], upper[i], lower[i])
+                    mod.setup(self._H[i], g[i], self._A[i], upper[i], lower[i])
                     if self._user_options:
                         mod.settings = self._user_options
                     self._setup_done[i] = True
                 else:
-                    mod.update(f=gi, bupper=upper[i], blower=lower[i])
+                    mod.update(f=g[i], bupper=upper[i], blower=lower[i])
                 x, _, flag, info = mod.solve()
-                xi = np.asarray(x, float)
-                ok = flag > 0 and xi.shape == (nz,) and bool(np.all(np.isfinite(xi)))
+                ok = flag > 0 and x.shape == (nz,) and bool(np.isfinite(x).all())
                 if ok:
-                    z[i], self._x0[i] = xi, xi
-                    self._lam[i] = np.asarray(info["lam"], float)
+                    z[i] = x
+                    self._lam[i] = info["lam"]
                 success[i] = ok
-                iters[i] = int(info.get("iterations", 0))
+                iters[i] = info["iterations"]
                 status.append("ok" if ok else f"daqp exitflag {flag}")
+            self._x0[success] = z[success]
         else:
             for i, sol in enumerate(self._conics):
                 h_dm, a_dm = self._dm[i]
