@@ -9,6 +9,7 @@ import struct
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
 import pytest
 import tomli_w
 
@@ -322,3 +323,16 @@ def test_model_is_built_once_per_parameter_set_and_shared():
 
     again = pickle.loads(pickle.dumps(params))  # the cached model is not part of the state
     assert again == params and again.model() is not shared
+
+
+def test_actuated_limits_are_the_actuated_joints_limits():
+    """The cached per-step goal check's limits: each actuated joint's own (q_min, q_max), read only."""
+    params = king_louie_arm()
+    lo, hi = params.actuated_q_limits_rad
+    q_min, q_max = params.q_limits_rad
+    idx = list(params.actuated_indices)
+    assert len(idx) < params.n_joints  # the passive joint is left out
+    np.testing.assert_array_equal(lo, q_min[idx])
+    np.testing.assert_array_equal(hi, q_max[idx])
+    with pytest.raises(ValueError):
+        lo[0] = 0.0
