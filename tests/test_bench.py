@@ -34,6 +34,11 @@ def test_bench_cli_json(tmp_path, capsys):
         assert {"mean_ms", "median_ms", "p99_ms", "max_ms", "steps"} <= s.keys()
         assert s["steps"] == 60  # 0.2 s at 300 Hz
         assert 0.0 < s["median_ms"] <= s["p99_ms"] <= s["max_ms"] and s["mean_ms"] <= s["max_ms"]
+        # the step's thread CPU time lies inside the runner's wall-clock window of the same step, step by
+        # step, so every order statistic is at most the wall clock's
+        c = s["cpu_ms"]
+        assert c["steps"] == 60 and 0.0 < c["median_ms"] <= c["p99_ms"] <= c["max_ms"]
+        assert c["median_ms"] <= s["median_ms"] and c["p99_ms"] <= s["p99_ms"] and c["max_ms"] <= s["max_ms"]
     assert doc["plant_realtime_factor"] > 0.0
     assert {"params", "seed", "versions"} <= doc.keys()
     assert "four-state" in capsys.readouterr().out

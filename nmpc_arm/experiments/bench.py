@@ -51,17 +51,21 @@ class BenchConfig:
 
 
 class _RecordingController:
-    """Forwards the Controller protocol and keeps the timing entries of each step's info."""
+    """Forwards the Controller protocol and keeps the timing entries of each step's info and the step's
+    thread CPU time [s] (cpu_s: what the step cost the core it ran on, preemption by other jobs left out)."""
 
     def __init__(self, inner) -> None:
         self.inner, self.name, self.dt_s = inner, inner.name, inner.dt_s
         self.timings: dict[str, list[float]] = {}
+        self.cpu_s: list[float] = []
 
     def reset(self, estimate: StateEstimate, u_prev_kpa: np.ndarray | None = None) -> None:
         self.inner.reset(estimate, u_prev_kpa)
 
     def step(self, t_s: float, estimate: StateEstimate, goal_rad: np.ndarray) -> ControlStep:
+        c0 = time.thread_time()
         out = self.inner.step(t_s, estimate, goal_rad)
+        self.cpu_s.append(time.thread_time() - c0)
         for key, value in (out.info or {}).items():
             if key.endswith("_s") and isinstance(value, (int, float, np.floating)) and math.isfinite(float(value)):
                 self.timings.setdefault(key, []).append(float(value))
@@ -70,8 +74,9 @@ class _RecordingController:
 
 def run_bench(config: BenchConfig, true_params: ArmParams, model_params: ArmParams | ControllerModels, seed: int = 0,
               out_dir: str | Path | None = None) -> dict:
-    """Payload {"controllers": {NAME: {"mean_ms", "median_ms", "p99_ms", "max_ms", "steps", "info_mean_ms",
-    "fallback_steps", "build_s", "rate_hz"}}, "plant_realtime_factor" (ideal, wall clock),
+    """Payload {"controllers": {NAME: {"mean_ms", "median_ms", "p99_ms", "max_ms", "steps" (wall clock),
+    "cpu_ms" (the same statistics of the step's thread CPU time: robust to other jobs on a shared machine),
+    "info_mean_ms", "fallback_steps", "build_s", "rate_hz"}}, "plant_realtime_factor" (ideal, wall clock),
     "plant_realtime_factor_by_profile" ({profile: {"wall", "cpu"}}), "scenario", "config", "logs"};
     with out_dir, each controller's run log is saved there (run_logs: runs/bench/<controller>/step.npz)."""
     names = config.controllers or controller_names(offset_free=False)
@@ -84,7 +89,7 @@ def run_bench(config: BenchConfig, true_params: ArmParams, model_params: ArmPara
         build = time.perf_counter() - t0
         log = run_trial(true_params, ctrl, TrialSpec(GoalSchedule.constant(goal), config.duration_s, seed=seed,
                                                      oracle=True))
-        out[name] = {**solve_time_stats(log["solve_time_s"]),
+        out[name] = {**solve_time_stats(log["solve_time_s"]), "cpu_ms": solve_time_stats(np.asarray(ctrl.cpu_s)),
                      "info_mean_ms": {k: 1e3 * float(np.mean(v)) for k, v in ctrl.timings.items()},
                      "fallback_steps": int(log["fallback_used"].sum()), "build_s": build,
                      "rate_hz": 1.0 / ctrl.dt_s}

@@ -106,11 +106,15 @@ def solve_time_table(stats: dict[str, dict]) -> str:
 
 def bench_table(payload: dict) -> str:
     """`nmpc-arm bench`: per-controller solve-time table and the plant's real-time factor."""
-    rows = [[name, s.get("rate_hz", 300.0), s["mean_ms"], s["median_ms"], s["p99_ms"], s["max_ms"], s["steps"],
+    def cpu(s: dict) -> str:
+        c = s.get("cpu_ms")
+        return f"{c['median_ms']:.3f} / {c['p99_ms']:.3f}" if c else "–"
+
+    rows = [[name, s.get("rate_hz", 300.0), s["mean_ms"], s["median_ms"], s["p99_ms"], s["max_ms"], cpu(s), s["steps"],
              s["fallback_steps"], ", ".join(f"{k} {v:.3f}" for k, v in s["info_mean_ms"].items()) or "–"]
             for name, s in payload["controllers"].items()]
-    table = markdown_table(["controller", "rate [Hz]", "mean [ms]", "median [ms]", "p99 [ms]", "max [ms]", "steps",
-                            "fallbacks", "info timings, mean [ms]"], rows)
+    table = markdown_table(["controller", "rate [Hz]", "mean [ms]", "median [ms]", "p99 [ms]", "max [ms]",
+                            "CPU median / p99 [ms]", "steps", "fallbacks", "info timings, mean [ms]"], rows)
     by = payload.get("plant_realtime_factor_by_profile")
     rtf = (", ".join(f"{prof} {v['wall']:.1f}× wall / {v['cpu']:.1f}× CPU time" for prof, v in by.items()) if by
            else f"{payload['plant_realtime_factor']:.1f}×")
