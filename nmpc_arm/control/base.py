@@ -106,17 +106,14 @@ def check_goal(params: ArmParams, goal_rad: np.ndarray) -> np.ndarray:
     """Validate a goal (na,) for the actuated joints: finite and within joint limits, else raise."""
     goal = real_array("goal_rad", goal_rad).reshape(-1)
     idx = params.actuated_indices
-    if goal.shape == (len(idx),):      # the usual case at once: every entry within its limits (NaN is not)
-        joints = params.joints
-        lo = np.array([joints[i].q_min_rad for i in idx])
-        hi = np.array([joints[i].q_max_rad for i in idx])
-        if ((goal >= lo) & (goal <= hi)).all():
-            return goal
     if goal.shape != (len(idx),):
         raise ShapeError("goal_rad", goal.shape, (len(idx),))
-    if not np.all(np.isfinite(goal)):
+    if not np.isfinite(goal).all():
         raise NonFiniteError("goal_rad", goal)
-    for g, i in zip(goal, idx, strict=True):
+    lo, hi = params.actuated_q_limits_rad
+    if not ((goal < lo) | (goal > hi)).any():
+        return goal
+    for g, i in zip(goal, idx, strict=True):   # name the first joint out of its limits
         j = params.joints[i]
         if not j.q_min_rad <= g <= j.q_max_rad:
             raise GoalOutOfLimitsError(j.name, float(g), (j.q_min_rad, j.q_max_rad))
@@ -135,10 +132,10 @@ def check_estimate(params: ArmParams, estimate: StateEstimate) -> None:
     checks = (("q_rad", estimate.q_rad, (n,)), ("v_rad_s", estimate.v_rad_s, (n,)),
               ("p_kpa", estimate.p_kpa, (2 * na,)))
     for name, arr, shape in checks:
-        a = real_array(f"estimate.{name}", arr)
+        a = arr if isinstance(arr, np.ndarray) and arr.dtype == np.float64 else real_array(f"estimate.{name}", arr)
         if a.shape != shape:
             raise ShapeError(f"estimate.{name}", a.shape, shape)
-        if not np.all(np.isfinite(a)):
+        if not np.isfinite(a).all():
             raise NonFiniteError(f"estimate.{name}", a)
 
 
