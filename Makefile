@@ -22,8 +22,9 @@ test: $(STAMP)
 fuzz: $(STAMP)
 	NMPC_ARM_FUZZ_EXAMPLES=3000 $(BIN)/python -m pytest -q tests/test_fuzz_inputs.py tests/test_fuzz_controllers.py
 
-# Identification on many random plants (20-50 % off the preset; the suite draws one grub, open loop on the
-# plant): 8 grubs on the plant, 4 through the runner (default sensors), 2 arms (about 20 minutes on 2 cores).
+# Identification on many random plants (20-50 % off the preset; the suite draws one grub open loop on the
+# plant and one through the runner): 8 grubs on the plant, 4 through the runner (default sensors, 40 s each),
+# 2 arms (the arms dominate: tens of minutes on 2 cores).
 sysid-fuzz: $(STAMP)
 	NMPC_ARM_SYSID_PLANTS=8 NMPC_ARM_SYSID_RUNNER_PLANTS=4 NMPC_ARM_SYSID_ARM_PLANTS=2 \
 		$(BIN)/python -m pytest -q tests/test_sysid_random.py

@@ -217,9 +217,39 @@ def test_accel_smoother_recovers_true_angle(grub_run_short):
     assert np.degrees(np.abs(run["q_est_rad"][:, 0] - run["q_true_rad"][:, 0]).max()) > 10.0
 
 
+def test_accel_model_is_the_estimators_specific_force():
+    """AccelModel (five evaluations of the geometry) against GrubImuEstimator.specific_force (Pinocchio's
+    classical acceleration of the mounting point) at random states and an off-axis mounting point."""
+    from nmpc_arm.estimation.imu import GrubImuEstimator
+    from nmpc_arm.sysid.accel import AccelModel
+
+    pos = (0.03, -0.01, 0.02)
+    model, imu = AccelModel.of_arm(grub(), "link1", pos), GrubImuEstimator(grub(), process_model="kinematic",
+                                                                            sensor_position_m=pos)
+    rng = np.random.default_rng(5)
+    q, v, a = rng.uniform(-3.0, 3.0, 20), rng.uniform(-5.0, 5.0, 20), rng.uniform(-200.0, 200.0, 20)
+    want = np.array([imu.specific_force(*x) for x in zip(q, v, a, strict=True)])
+    np.testing.assert_allclose(model.predict(q, v, a), want, atol=1e-9 * np.abs(want).max())
+
+
+def test_lowpass_keeps_the_band_and_has_no_phase():
+    """accel.lowpass: a 1 Hz sine passes unchanged in amplitude and phase (zero-phase), 60 Hz is removed."""
+    from nmpc_arm.errors import ParameterError
+    from nmpc_arm.sysid.accel import lowpass
+
+    t = np.arange(3000) / 300.0
+    slow, fast = np.sin(2 * np.pi * 1.0 * t), np.sin(2 * np.pi * 60.0 * t)
+    out = lowpass(slow + fast, 1 / 300.0, 10.0)
+    np.testing.assert_allclose(out[300:-300], slow[300:-300], atol=1e-3)
+    with pytest.raises(ParameterError, match="cutoff_hz"):
+        lowpass(slow, 1 / 300.0, 200.0)
+
+
 def test_experiment_from_runlog_uses_lab_signals(grub_run_short):
     """pd = the logged commands; p = the raw pressure stream at the ticks (error vs truth ≈ the 0.3 kPa sensor
-    noise: std in 0.2..0.4 kPa, |mean| < 0.05 kPa); bad option names raise ParameterError."""
+    noise: std in 0.2..0.4 kPa, |mean| < 0.05 kPa); the accelerometer readings at the ticks, whose model at the
+    true state (q̈ from the true arm's dynamics) leaves the 0.05 m/s² sensor noise; bad option names raise
+    ParameterError."""
     from nmpc_arm.errors import ParameterError
     from nmpc_arm.sysid import experiment_from_runlog
 
@@ -228,6 +258,14 @@ def test_experiment_from_runlog_uses_lab_signals(grub_run_short):
     np.testing.assert_array_equal(log.pd_kpa, run["u_cmd_kpa"])
     err = log.p_kpa - run["p_true_kpa"]
     assert np.all(np.abs(err.mean(axis=0)) < 0.05) and np.all((0.2 < err.std(axis=0)) & (err.std(axis=0) < 0.4))
+    arm, (q, v, p) = grub(), (run[k] for k in ("q_true_rad", "v_true_rad_s", "p_true_kpa"))
+    import pinocchio as pin
+
+    model, data, pn = arm.model(), arm.model().createData(), ArmPneumatics(arm)
+    a = np.array([pin.aba(model, data, q[k], v[k], pn.torque(q[k], v[k], p[k]))[0] for k in range(len(q))])
+    f_err = log.accel.f_m_s2 - log.accel.model.predict(q[:, 0], v[:, 0], a)
+    assert log.accel.joint == 0 and np.all((0.03 < f_err.std(axis=0)) & (f_err.std(axis=0) < 0.06))
+    assert experiment_from_runlog(grub(), run, angles="estimate").accel is None
     with pytest.raises(ParameterError, match="angles"):
         experiment_from_runlog(grub(), run, angles="filtered")
     with pytest.raises(ParameterError, match="noise"):

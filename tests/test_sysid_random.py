@@ -5,9 +5,9 @@ parameter within 3 %.
 
 - the open-loop plant with the sysid noise model (0.2° on the angles, 0.5 kPa on the pressures; `plant`
   mode): in the suite, NMPC_ARM_SYSID_PLANTS draws (default 1);
-- the issue's target, the runner with the default sensors (the grub's angle from its accelerometers):
-  opt-in only, NMPC_ARM_SYSID_RUNNER_PLANTS draws (default 0; `make sysid-fuzz` runs 4), because it is
-  NOT met on every draw (docs/sysid.md "Beyond the presets": draw 0 is +7.3 % off in 120 s, draw 1 −1.2 %);
+- the issue's target, the runner with the default sensors (the grub's joint fitted on its raw
+  accelerometer readings, sysid/accel.py): in the suite, NMPC_ARM_SYSID_RUNNER_PLANTS draws of 40 s
+  (default 1; `make sysid-fuzz` runs 4);
 - the arm through the runner: NMPC_ARM_SYSID_ARM_PLANTS draws (default 0).
 Draws are seeded (numpy SeedSequence of the test's constant and the draw index), so a failure names a
 reproducible plant."""
@@ -23,9 +23,9 @@ from nmpc_arm.sysid import SensorNoise, excite_and_log, identify
 
 TOLERANCE_PCT = 3.0
 DEVIATION = (0.2, 0.5)  # each parameter times 1 ± U(0.2, 0.5), the sign drawn too
-PLANT_SECONDS, RUNNER_SECONDS, ARM_SECONDS = 40.0, 120.0, 60.0
+PLANT_SECONDS, RUNNER_SECONDS, ARM_SECONDS = 40.0, 40.0, 60.0
 N_GRUB = int(os.environ.get("NMPC_ARM_SYSID_PLANTS", "1"))
-N_RUNNER = int(os.environ.get("NMPC_ARM_SYSID_RUNNER_PLANTS", "0"))
+N_RUNNER = int(os.environ.get("NMPC_ARM_SYSID_RUNNER_PLANTS", "1"))
 N_ARM = int(os.environ.get("NMPC_ARM_SYSID_ARM_PLANTS", "0"))
 FREE_ACTUATED = ("gamma0_nm_per_kpa", "gamma1_nm_per_kpa", "k_stiff_nm_per_rad", "k_stiff_quad_nm_per_rad3",
                  "kd_nms_per_rad", "alpha_per_s")
@@ -79,8 +79,9 @@ def test_grub_random_plant_recovered_within_3pct(draw):
 @pytest.mark.slow
 @pytest.mark.parametrize("draw", range(N_RUNNER))
 def test_grub_random_plant_through_runner_within_3pct(draw):
-    """The issue's target: 120 s through the runner with the default sensors (accelerometers, pressures):
-    every estimate within 3 % (not met on every draw, see the module docstring)."""
+    """The issue's target: 40 s through the runner with the default sensors (accelerometers 0.05 m/s²,
+    pressures 0.3 kPa): every estimate within 3 % (measured on draw 0: worst +1.62 %, k2; draws 0–3 with
+    seeds 0–3: ≤ 1.79 %; the angle fit before the accelerometer output error: up to +7.3 %)."""
     _check_recovered(grub(), random_plant(grub(), draw), RUNNER_SECONDS, seed=draw, plant="runner")
 
 

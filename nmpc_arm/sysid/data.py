@@ -3,12 +3,13 @@
 A log holds, at uniform sample times t_s (N,) [s]: measured joint angles q_rad (N, n) [rad] (all joints,
 passive included), measured bladder pressures p_kpa (N, 2·na) [kPa] and the commanded pressures
 pd_kpa (N, 2·na) [kPa] held from t_s[k] to t_s[k+1] (interleaved P0, P1 per actuated joint, as in
-nmpc_arm.pneumatics).
+nmpc_arm.pneumatics). Optionally accel: the accelerometer readings of a one-joint arm at the same times
+(sysid.accel.AccelLog), which the joint fit then compares with its simulation instead of the angle.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.signal import chirp
@@ -16,6 +17,7 @@ from scipy.signal import chirp
 from ..errors import NmpcArmError, NonFiniteError, ParameterError, ShapeError
 from ..params import ArmParams
 from ..pneumatics import ArmPneumatics
+from .accel import AccelLog
 
 # Hold times [s] of the 'prbs' excitation. With 0.4–2 s (the steps' holds, used until issue 12) a grub's
 # common parameter scale was 2.5 % (std) off under the default pressure noise in 40 s; 0.05–0.25 s: 0.9 %.
@@ -42,6 +44,7 @@ class ExperimentLog:
     q_rad: np.ndarray
     p_kpa: np.ndarray
     pd_kpa: np.ndarray
+    accel: AccelLog | None = None
 
     def __post_init__(self) -> None:
         arrays = {name: np.array(getattr(self, name), dtype=float) for name in ("t_s", "q_rad", "p_kpa", "pd_kpa")}
@@ -71,6 +74,12 @@ class ExperimentLog:
         for name, a in arrays.items():
             a.setflags(write=False)
             object.__setattr__(self, name, a)
+        if self.accel is not None:
+            if self.accel.f_m_s2.shape[0] != n_samples:
+                raise ShapeError("accel.f_m_s2", self.accel.f_m_s2.shape, f"({n_samples}, 2): one row per sample time")
+            if not 0 <= self.accel.joint < arrays["q_rad"].shape[1]:
+                raise ParameterError("accel.joint", self.accel.joint, f"a joint index < {arrays['q_rad'].shape[1]}",
+                                     "ExperimentLog")
 
     @property
     def dt_s(self) -> float:
@@ -90,8 +99,9 @@ class ExperimentLog:
 
     def segment(self, start: int, stop: int) -> ExperimentLog:
         """Samples start..stop-1 as a new log."""
+        acc = None if self.accel is None else replace(self.accel, f_m_s2=self.accel.f_m_s2[start:stop])
         return ExperimentLog(self.t_s[start:stop], self.q_rad[start:stop], self.p_kpa[start:stop],
-                             self.pd_kpa[start:stop])
+                             self.pd_kpa[start:stop], acc)
 
 
 # --------------------------------------------------------------------------- excitation

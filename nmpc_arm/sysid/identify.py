@@ -120,7 +120,8 @@ def identify(nominal: ArmParams, log: ExperimentLog, *, identify_inertia: bool =
     p_est = np.column_stack([smooth_pressure(pf, log.p_kpa[:, c], log.pd_kpa[:, c], log.dt_s)[0]
                              for c, pf in enumerate(pressures)])
     fits = tuple(fit_joints(nominal, log, identify_inertia=identify_inertia, refine=refine, fixed=fixed,
-                            max_evaluations=max_evaluations, pressures_kpa=p_est))
+                            max_evaluations=max_evaluations, pressures_kpa=p_est,
+                            pressure_rates_per_s=np.array([pf.alpha_per_s for pf in pressures])))
     return SysidResult(nominal, _joint_params(nominal, fits, pressures, True),
                        _joint_params(nominal, fits, pressures, False), fits, pressures)
 

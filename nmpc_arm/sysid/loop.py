@@ -28,6 +28,7 @@ from ..errors import ParameterError, ShapeError
 from ..estimation import default_estimator
 from ..params import ArmParams
 from ..signals import ControlStep, StateEstimate
+from .accel import AccelLog, AccelModel
 from .data import ExperimentLog, InsufficientExcitationError
 
 ANGLE_SOURCES = ("raw", "estimate")
@@ -146,10 +147,8 @@ def accel_angles(params: ArmParams, run, *, frame: str = "link1",
     t, f = np.asarray(run["accel_t_s"], dtype=float), np.asarray(run["accel_m_s2"], dtype=float)
     if len(t) < 10:
         raise InsufficientExcitationError("accelerometer stream", len(t), 10, "readings")
-    h0, h90, h180 = (imu.specific_force(q) for q in (0.0, 0.5 * math.pi, math.pi))
-    b = 0.5 * (h0 + h180)
-    a_mat = np.column_stack([0.5 * (h0 - h180), h90 - b])
-    m_a, m_v = imu.specific_force(0.0, 0.0, 1.0) - h0, imu.specific_force(0.0, 1.0, 0.0) - h0
+    sensor = AccelModel.of_arm(params, frame, sensor_position_m)
+    a_mat, b, m_a, m_v = sensor.a_mat, sensor.b, sensor.m_a, sensor.m_v
     r = accel_noise_m_s2**2 * np.eye(2)
     m = len(t)
     xs_f, ps_f = np.empty((m, 3)), np.empty((m, 3, 3))
@@ -202,6 +201,7 @@ def experiment_from_runlog(params: ArmParams, run, *, angles: str = "raw", press
                             "pressure stream")
     else:
         p = _interp_columns(t, t, np.asarray(run["p_meas_kpa"], float), "p_meas_kpa")
+    accel = None
     if angles == "estimate":
         q = np.asarray(run["q_est_rad"], dtype=float)
     elif len(run["mocap_t_s"]):
@@ -210,10 +210,13 @@ def experiment_from_runlog(params: ArmParams, run, *, angles: str = "raw", press
         q = _interp_columns(t, *accel_angles(params, run, frame=accel_frame, sensor_position_m=accel_position_m,
                                                 accel_noise_m_s2=accel_noise_m_s2),
                             "accelerometer angles")
+        f = _interp_columns(t, np.asarray(run["accel_t_s"], float), np.asarray(run["accel_m_s2"], float),
+                            "accelerometer stream")
+        accel = AccelLog(0, f, AccelModel.of_arm(params, accel_frame, accel_position_m), accel_noise_m_s2)
     else:
         raise InsufficientExcitationError("joint angles", 0, 1, "the run has neither motion-capture nor "
                                           "accelerometer readings")
-    return ExperimentLog(t - t[0], q, p, pd)
+    return ExperimentLog(t - t[0], q, p, pd, accel)
 
 
 __all__ = ["ANGLE_SOURCES", "PRESSURE_SOURCES", "ScheduleController", "accel_angles",
