@@ -275,9 +275,9 @@ def test_experiment_from_runlog_uses_lab_signals(grub_run_short):
 @pytest.mark.slow
 def test_grub_through_runner_default_sensors_within_3pct():
     """The real loop (runner, default sensors: pressure 0.3 kPa, accelerometers 0.05 m/s²), fitted on commands,
-    the raw pressure stream and the smoothed accelerometer angle, 40 s: every estimate within 3 %. Measured
-    worst error over seeds 0, 1, 2: 2.06, 0.71, 0.12 % (seed 0 here; the common scale of γ, k, kd is the weakly
-    observed direction, docs/sysid.md)."""
+    the raw pressure stream and the raw accelerometer readings (sysid/accel.py), 40 s: every estimate within
+    3 % (seed 0; the common scale of γ, k, kd is the weakly observed direction, docs/sysid.md; measured with
+    the angle fit before the accelerometer fit, seeds 0, 1, 2: 2.06, 0.71, 0.12 %)."""
     truth = grub()
     result = identify(truth, excite_and_log(truth, 40.0, seed=0, plant="runner"))
     rows = result.table(truth)

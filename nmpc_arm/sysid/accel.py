@@ -17,11 +17,11 @@ own white noise) the inertial torque is measured directly (r·q̈ is the tangent
 weakness is the other side of the same coin: r·q̈ is γ·ΔP/I to first order, so pressure noise in the
 inputs of the simulation (errors in variables, 0.08–0.1 kPa RMS left after pressure.smooth_pressure)
 appears in the simulated reading through a gain that grows with the scale, and the plain least-squares
-fit shrinks the scale to shed it (−12 % on that plant). Above the joint's fast pole (≈ 40 Hz) that
-noise passes straight through, below it is attenuated ∝ ω²; the fit therefore compares both signals
-through the same zero-phase low-pass (`lowpass`, ACCEL_CUTOFF_HZ), where the scale is still well
-seen (inertial against damping torque, I·ω/k_d ≈ 0.2 at 10 Hz). Measured on that plant (120 s): 5 Hz
-+0.8 %, 10 Hz −0.34 %, 15 Hz −0.38 % (worst parameter); unfiltered −12 %; true pressures +0.38 %.
+fit shrinks the scale to shed it. Above the joint's fast pole (≈ 40 Hz) that noise passes straight through, below it
+is attenuated ∝ ω²; the fit therefore compares both signals through the same zero-phase low-pass
+(`lowpass`, ACCEL_CUTOFF_HZ), where the scale is still well seen (inertial against damping torque,
+I·ω/k_d ≈ 0.2 at 10 Hz). Measured (two random grubs, 40 s, worst joint parameter): unfiltered −2.56 /
++2.08 %, 5 Hz +0.50 / −1.73 %, 10 Hz +1.62 / +1.59 %, 20 Hz +1.43 / +3.02 %: a modest effect.
 """
 
 from __future__ import annotations
