@@ -289,23 +289,45 @@ def test_identify_delay_needs_a_step_in_the_window():
 
 # ---------------------------------------------------------------------- the experiments' option
 def test_controller_delay_option_reaches_the_trials_settings(arm_models):
-    """--controller-delay-ms: the experiments' trials carry settings.delay_s [s]; without it they carry no
-    settings, so undelayed trials keep their ids."""
+    """--controller-delay-ms: the experiments' trials carry settings.delay_s [s]; at 0, and by default
+    ('auto') on the ideal plant, which has no delay, they carry no settings, so undelayed trials keep their
+    ids."""
     from nmpc_arm.cli import build_parser
     from nmpc_arm.commands._common import experiment_config
     from nmpc_arm.experiments.compare import CompareConfig, _side_trials
     from nmpc_arm.experiments.multi_step import MultiStepConfig, multi_step_trials
 
     arm, models = arm_models
-    for argv, want in ((["multi-step", "--controller-delay-ms", "21.5"], {"delay_s": 0.0215}), (["multi-step"], {})):
+    for argv, want in ((["multi-step", "--controller-delay-ms", "21.5"], {"delay_s": 0.0215}), (["multi-step"], {}),
+                       (["multi-step", "--controller-delay-ms", "0"], {})):
         args = build_parser().parse_args(argv)
-        config = experiment_config(args, MultiStepConfig, ("four-state", "nmpc-rti"))
+        config = experiment_config(args, MultiStepConfig, ("four-state", "nmpc-rti"), true_params=arm)
         assert all(dict(t.settings) == want for t in multi_step_trials(config, arm, models))
     config = CompareConfig(controller_delay_s=0.02)
     for trials in _side_trials("nmpc-rti-do", config, arm, models, 0):
         assert trials and all(dict(t.settings) == {"delay_s": 0.02} for t in trials)
-    with pytest.raises(SystemExit):
-        build_parser().parse_args(["multi-step", "--controller-delay-ms", "-1"])
+    for bad in ("-1", "nan", "sometimes"):
+        with pytest.raises(SystemExit):
+            build_parser().parse_args(["multi-step", "--controller-delay-ms", bad])
+
+
+def test_auto_controller_delay_on_the_hardware_plant_is_its_transport_delay_and_a_period():
+    """'auto' on the hardware plant: the identified command→pressure delay + one control period. The
+    identified delay is the plant's transport delays (tube + actuation, 17.5 ms, pure dead time) plus the
+    valve's and the PID's lag, a few ms (measured 3.6–4.1 ms; bounded here by 0 and 6 ms)."""
+    from nmpc_arm.actuator.profile import with_profile
+    from nmpc_arm.control.settings import DT_CONTROL_S
+    from nmpc_arm.errors import ParameterError
+    from nmpc_arm.experiments.setup import resolve_controller_delay
+
+    hw = with_profile(ARM, "hardware")
+    transport = hw.hardware.delay.tube_s + hw.hardware.delay.actuation_s
+    auto = resolve_controller_delay("auto", hw)
+    assert transport + DT_CONTROL_S < auto < transport + DT_CONTROL_S + 0.006
+    assert resolve_controller_delay("auto", ARM) == 0.0
+    assert resolve_controller_delay(0.02, hw) == 0.02
+    with pytest.raises(ParameterError, match="controller_delay_s"):
+        resolve_controller_delay(-0.01, hw)
 
 
 def test_plant_delays_identified_from_a_step():

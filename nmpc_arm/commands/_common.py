@@ -56,8 +56,8 @@ def add_experiment_args(parser: argparse.ArgumentParser, controllers: Sequence[s
     """--full, --model, --plant, --command-delay, --oracle, --controller-delay-ms and (if controllers: the
     defaults) --controller for an experiment subcommand; --controller is repeatable with several, else one
     name; no --command-delay without command_delay (a wall-clock experiment, whose delays are real)."""
-    from ..cli import non_negative_float
     from ..control.registry import controller_names
+    from ..experiments.setup import AUTO_CONTROLLER_DELAY
 
     parser.add_argument("--full", action="store_true", help="the whole protocol (long) instead of the short form")
     add_model_arg(parser)
@@ -66,10 +66,11 @@ def add_experiment_args(parser: argparse.ArgumentParser, controllers: Sequence[s
         add_command_delay_arg(parser)
     parser.add_argument("--oracle", action="store_true",
                         help="controllers see the true state instead of the real estimator's")
-    parser.add_argument("--controller-delay-ms", type=non_negative_float, default=0.0, metavar="MS",
+    parser.add_argument("--controller-delay-ms", type=_delay_ms, default=AUTO_CONTROLLER_DELAY, metavar="MS",
                         help="actuation delay the controllers compensate [ms] (predicted through with their own "
-                             "model and the commands in flight; on --plant hardware about 17.5 + the solve time) "
-                             "[%(default)s: none]")
+                             "model and the commands in flight; 0: none) or 'auto': on --plant hardware the "
+                             "robot's identified command-to-pressure delay (a pressure step, about 21.5 ms) + one "
+                             "control period for the solve time, 0 on the ideal plant [%(default)s]")
     if controllers is not None:
         if several:
             parser.add_argument("--controller", action="append", choices=controller_names(), default=None,
@@ -77,6 +78,14 @@ def add_experiment_args(parser: argparse.ArgumentParser, controllers: Sequence[s
         else:
             parser.add_argument("--controller", choices=controller_names(), default=controllers[0],
                                 help="controller [%(default)s]")
+
+
+def _delay_ms(text: str) -> float | str:
+    """argparse type of --controller-delay-ms: 'auto' or a finite number >= 0 [ms]."""
+    from ..cli import non_negative_float
+    from ..experiments.setup import AUTO_CONTROLLER_DELAY
+
+    return text if text == AUTO_CONTROLLER_DELAY else non_negative_float(text)
 
 
 def add_experiment_parser(sub: argparse._SubParsersAction, name: str, help_text: str,
@@ -113,12 +122,23 @@ def resolve_run(args: argparse.Namespace) -> tuple[Any, Any, str]:
     return true_params, models, models.description
 
 
-def experiment_config(args: argparse.Namespace, config_cls: Any, *fields: Any, **changes: Any) -> Any:
+def experiment_config(args: argparse.Namespace, config_cls: Any, *fields: Any, true_params: Any = None,
+                      **changes: Any) -> Any:
     """config_cls.full(*fields) under --full, else config_cls(*fields); oracle from --oracle, command_delay from
-    --command-delay, controller_delay_s from --controller-delay-ms, then changes."""
+    --command-delay, controller_delay_s from --controller-delay-ms ('auto': experiments.setup.
+    resolve_controller_delay on true_params, the robot the experiment runs on), then changes."""
+    from ..experiments.setup import AUTO_CONTROLLER_DELAY, resolve_controller_delay
+
     config = config_cls.full(*fields) if args.full else config_cls(*fields)
+    delay = args.controller_delay_ms
+    if delay == AUTO_CONTROLLER_DELAY:
+        if true_params is None:
+            raise TypeError("experiment_config: --controller-delay-ms auto needs true_params")
+        delay_s = resolve_controller_delay(delay, true_params)
+    else:
+        delay_s = delay / 1e3
     return dataclasses.replace(config, oracle=args.oracle, command_delay=args.command_delay,
-                               controller_delay_s=args.controller_delay_ms / 1e3, **changes)
+                               controller_delay_s=delay_s, **changes)
 
 
 def finish_experiment(args: argparse.Namespace, payload: dict, model_desc: str, table: Callable[[dict], str],

@@ -85,6 +85,7 @@ def _run_compare(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     true_params, model, desc = resolve_run(args)
     config = experiment_config(args, CompareConfig, controller_columns(args), args.decoupled, args.coupled,
+                               true_params=true_params,
                                repeatability_protocol=args.repeatability_protocol)
     payload, table = run_compare(config, true_params, model, args.seed, args.out, executor_config(args))
     payload["model"] = desc
@@ -119,7 +120,7 @@ def _run_step_series(args: argparse.Namespace) -> int:
 
     true_params, model, desc = resolve_run(args)
     config = experiment_config(args, StepSeriesConfig, tuple(args.controller or STEP_SERIES_DEFAULT),
-                               q_weight=args.q_weight, q_weights=tuple(args.q_weights),
+                               true_params=true_params, q_weight=args.q_weight, q_weights=tuple(args.q_weights),
                                alpha_scales=tuple(args.alpha_scales))
     payload, logs = run_step_series(config, true_params, model, args.seed, args.out, executor_config(args))
     return finish_experiment(args, payload, desc, report.step_series_report,
@@ -136,7 +137,8 @@ def _run_multi_step(args: argparse.Namespace) -> int:
     from ..experiments.multi_step import MultiStepConfig, run_multi_step
 
     true_params, model, desc = resolve_run(args)
-    config = experiment_config(args, MultiStepConfig, tuple(args.controller or MULTI_STEP_DEFAULT))
+    config = experiment_config(args, MultiStepConfig, tuple(args.controller or MULTI_STEP_DEFAULT),
+                               true_params=true_params)
     payload, logs = run_multi_step(config, true_params, model, args.seed, args.out, executor_config(args))
     return finish_experiment(args, payload, desc, report.multi_step_table,
                              lambda out: plots.plot_multi_step(logs, out / "multi_step.png"))
@@ -160,7 +162,7 @@ def _run_repeatability(args: argparse.Namespace) -> int:
     if args.trials is not None and args.trials < 2:
         raise ParameterError("trials", args.trials, ">= 2 (RP needs a sample std)", "repeatability")
     changes = {"protocol": args.protocol, **({} if args.trials is None else {"trials": args.trials})}
-    config = experiment_config(args, RepeatabilityConfig, args.controller, **changes)
+    config = experiment_config(args, RepeatabilityConfig, args.controller, true_params=true_params, **changes)
     payload, _ = run_repeatability(config, true_params, model, args.seed, args.out, executor_config(args))
     return finish_experiment(args, payload, desc, lambda pl: report.repeatability_table([pl]),
                              lambda out: plots.plot_repeatability({config.controller: payload},
@@ -185,7 +187,7 @@ def _run_pick_place(args: argparse.Namespace) -> int:
         changes["payload_kg"] = args.payload_kg
     if args.trials is not None:
         changes["trials"] = args.trials
-    config = experiment_config(args, PickPlaceConfig, args.controller, **changes)
+    config = experiment_config(args, PickPlaceConfig, args.controller, true_params=true_params, **changes)
     payload, logs = run_pick_place(config, true_params, model, args.seed, args.out, executor_config(args))
 
     def plot(out):
@@ -222,7 +224,7 @@ def _run_robustness(args: argparse.Namespace) -> int:
             raise ParameterError("hold", args.hold, "> 0 s", "nmpc-arm robustness")
         changes["hold_s"] = args.hold
     config = experiment_config(args, RobustnessConfig, *([tuple(args.controller)] if args.controller else []),
-                               **changes)
+                               true_params=true_params, **changes)
     payload, _ = run_robustness(config, true_params, model, args.seed, args.out, executor_config(args))
     return finish_experiment(args, payload, desc, robustness_table)
 

@@ -58,6 +58,40 @@ def command_delay_for(value: str, profile: str) -> str:
     return HARDWARE_COMMAND_DELAY if profile == "hardware" else "none"
 
 
+# The actuation delay the controllers compensate by default (`--controller-delay-ms auto`): on the hardware
+# plant, the robot's identified command→pressure delay plus one control period for the solve time (a command
+# waits for its solve, 'solve_time'; a real-time controller finishes within its period); 0 on the ideal plant,
+# which has no delay (its trials keep their ids). docs/realtime.md, "Tuned on the hardware plant".
+AUTO_CONTROLLER_DELAY = "auto"
+
+
+def identified_delay_s(true_params: ArmParams) -> float:
+    """The command→pressure delay [s] of the robot true_params describes, identified from a pressure step
+    (delay_id.plant_delay_fits: the median over the actuated joints' fits), as on hardware."""
+    from ..delay_id import plant_delay_fits
+
+    return float(np.median([f.delay_s for f in plant_delay_fits(true_params)]))
+
+
+def resolve_controller_delay(value: float | str, true_params: ArmParams, dt_s: float | None = None) -> float:
+    """The actuation delay [s] the controllers compensate for an experiment's choice: a number [s] as it is;
+    AUTO_CONTROLLER_DELAY on the hardware plant identified_delay_s + dt_s (the control period [s], default
+    settings.DT_CONTROL_S: the solve time's allowance), 0 on the ideal plant."""
+    from ..actuator.profile import profile_of
+    from ..control.settings import DT_CONTROL_S
+
+    if value != AUTO_CONTROLLER_DELAY:
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value) and value >= 0):
+            from ..errors import ParameterError
+
+            raise ParameterError("controller_delay_s", value, f"a number >= 0 [s] or '{AUTO_CONTROLLER_DELAY}'",
+                                 "resolve_controller_delay")
+        return float(value)
+    if profile_of(true_params) != "hardware":
+        return 0.0
+    return identified_delay_s(true_params) + (DT_CONTROL_S if dt_s is None else float(dt_s))
+
+
 def controller_settings(delay_s: float) -> dict:
     """The controller settings of an experiment's study trials for a compensated actuation delay delay_s
     [s] (MpcSettings.delay_s, control/delay.py): none at 0, so undelayed trials keep their ids."""
