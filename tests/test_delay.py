@@ -289,8 +289,8 @@ def test_identify_delay_needs_a_step_in_the_window():
 
 # ---------------------------------------------------------------------- the experiments' option
 def test_controller_delay_option_reaches_the_trials_settings(arm_models):
-    """--controller-delay-ms: the experiments' trials carry settings.delay_s [s]; at 0, and by default
-    ('auto') on the ideal plant, which has no delay, they carry no settings, so undelayed trials keep their
+    """--controller-delay-ms: the experiments' trials carry settings.delay_s [s]; without it, at 0 and with
+    'auto' on the ideal plant, which has no delay, they carry no settings, so undelayed trials keep their
     ids."""
     from nmpc_arm.cli import build_parser
     from nmpc_arm.commands._common import experiment_config
@@ -299,7 +299,7 @@ def test_controller_delay_option_reaches_the_trials_settings(arm_models):
 
     arm, models = arm_models
     for argv, want in ((["multi-step", "--controller-delay-ms", "21.5"], {"delay_s": 0.0215}), (["multi-step"], {}),
-                       (["multi-step", "--controller-delay-ms", "0"], {})):
+                       (["multi-step", "--controller-delay-ms", "auto"], {})):
         args = build_parser().parse_args(argv)
         config = experiment_config(args, MultiStepConfig, ("four-state", "nmpc-rti"), true_params=arm)
         assert all(dict(t.settings) == want for t in multi_step_trials(config, arm, models))

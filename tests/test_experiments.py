@@ -323,10 +323,10 @@ def test_every_experiment_defaults_to_the_ideal_plant_and_the_auto_command_delay
     assert parser.parse_args(["sysid"]).profile == "ideal"
     assert not hasattr(parser.parse_args(["realtime"]), "command_delay")  # wall clock: its delays are real
     args = parser.parse_args(["repeatability", "--command-delay", "period"])
+    config = experiment_config(args, RepeatabilityConfig, "four-state")
     arm = king_louie_arm()
-    config = experiment_config(args, RepeatabilityConfig, "four-state", true_params=arm)
     assert {t.get("options.command_delay") for t in repeatability_trials(config, arm, arm)} == {"period"}
-    ms = experiment_config(parser.parse_args(["multi-step"]), MultiStepConfig, ("four-state",), true_params=arm)
+    ms = experiment_config(parser.parse_args(["multi-step"]), MultiStepConfig, ("four-state",))
     assert [t.get("options.command_delay") for t in multi_step_trials(ms, arm, arm)] == ["auto"]
     with pytest.raises(SystemExit):
         parser.parse_args(["repeatability", "--command-delay", "late"])

@@ -66,11 +66,13 @@ def add_experiment_args(parser: argparse.ArgumentParser, controllers: Sequence[s
         add_command_delay_arg(parser)
     parser.add_argument("--oracle", action="store_true",
                         help="controllers see the true state instead of the real estimator's")
-    parser.add_argument("--controller-delay-ms", type=_delay_ms, default=AUTO_CONTROLLER_DELAY, metavar="MS",
-                        help="actuation delay the controllers compensate [ms] (predicted through with their own "
-                             "model and the commands in flight; 0: none) or 'auto': on --plant hardware the "
-                             "robot's identified command-to-pressure delay (a pressure step, about 21.5 ms) + one "
-                             "control period for the solve time, 0 on the ideal plant [%(default)s]")
+    parser.add_argument("--controller-delay-ms", type=_delay_ms, default=0.0, metavar="MS",
+                        help=f"actuation delay the controllers compensate [ms] (predicted through with their own "
+                             f"model and the commands in flight) or '{AUTO_CONTROLLER_DELAY}': on --plant hardware "
+                             "the robot's identified command-to-pressure delay (a pressure step, about 21.5 ms) + one "
+                             "control period for the solve time, 0 on the ideal plant (every controller gets it: on "
+                             "the hardware plant it helps the coupled ones and destabilises four-state on its "
+                             "ideal-plant fit, docs/realtime.md) [%(default)s: none]")
     if controllers is not None:
         if several:
             parser.add_argument("--controller", action="append", choices=controller_names(), default=None,

@@ -58,10 +58,11 @@ def command_delay_for(value: str, profile: str) -> str:
     return HARDWARE_COMMAND_DELAY if profile == "hardware" else "none"
 
 
-# The actuation delay the controllers compensate by default (`--controller-delay-ms auto`): on the hardware
-# plant, the robot's identified command→pressure delay plus one control period for the solve time (a command
-# waits for its solve, 'solve_time'; a real-time controller finishes within its period); 0 on the ideal plant,
-# which has no delay (its trials keep their ids). docs/realtime.md, "Tuned on the hardware plant".
+# `--controller-delay-ms auto`: the actuation delay the controllers compensate, on the hardware plant the
+# robot's identified command→pressure delay plus one control period for the solve time (a command waits for
+# its solve, 'solve_time'; a real-time controller finishes within its period); 0 on the ideal plant, which has
+# no delay (its trials keep their ids). Not the default: every controller of an experiment gets it, and on the
+# hardware plant it destabilises four-state on its ideal-plant fit (docs/realtime.md, "On the hardware plant").
 AUTO_CONTROLLER_DELAY = "auto"
 
 
