@@ -55,7 +55,7 @@ def test_compiled_step_equals_the_numpy_reference(params):
     plants = [_plant(params, hw, backend, seed=5) for backend in ("pinocchio", "casadi")]
     for u in (70.0, 25.0):  # kPa on every bladder, with a 30 kPa differential on the first joint
         for p in plants:
-            p.set_command(np.r_[u + 30.0, np.full(2 * params.n_actuated - 1, u)]), p.step(120)
+            p.set_command(np.r_[u + 30.0, np.full(2 * params.n_actuated - 1, u)]), p.step(240)
     assert np.max(np.abs(plants[0].q)) > 1e-2  # rad: it moved
     np.testing.assert_allclose(plants[0].q_full, plants[1].q_full, rtol=0, atol=1e-11)
     np.testing.assert_allclose(plants[0].p, plants[1].p, rtol=0, atol=1e-9)
@@ -269,3 +269,28 @@ def test_stepping_in_blocks_equals_stepping_one_step_at_a_time():
         assert np.array_equal(plants[0].opening, plants[1].opening)
         assert np.array_equal(plants[0].trial_scales["gamma"], plants[1].trial_scales["gamma"])
     assert plants[0].steps == 81 and np.max(np.abs(plants[0].q)) > 1e-2
+
+
+
+def test_a_small_locked_step_of_the_grub_closes_at_its_pids_tuned_rate():
+    """kp = scale·α/G with G the bladder's filling rate per unit opening at 50 kPa, so on a small step
+    (P only, no delays, no spool lag, the joint locked: the paper's force rig) the loop is
+    dP/dt = −scale·α·(P − Pd): the grub's PID (profile.GRUB_PID) runs at a fifth of the arm's bandwidth
+    (docs/model.md, calibration); the arm keeps the default tuning."""
+    from nmpc_arm.actuator.figures import _locked
+
+    assert default_hardware(king_louie_arm()).pid == PressurePidParams()
+    params = grub()
+    hw = default_hardware(params).only()
+    assert hw.pid.bandwidth_scale == 0.2
+    hw = replace(hw, pid=replace(hw.pid, integral_per_s=0.0, sensor_noise_kpa=0.0),
+                 valve=replace(hw.valve, spool_tau_s=0.0))
+    plant = _plant(_locked(params), hw, x0=np.array([0.0, 0.0, 50.0, 50.0]))
+    plant.set_command(np.array([51.0, 50.0]))
+    dt, steps = plant.config.dt_s, 360
+    e = []
+    for _ in range(steps):
+        plant.step(1)
+        e.append(51.0 - plant.p[0])
+    rate = -np.polyfit(dt * np.arange(1, steps + 1), np.log(np.array(e)), 1)[0]
+    assert rate == pytest.approx(0.2 * params.joints[0].alpha_per_s, rel=0.03)

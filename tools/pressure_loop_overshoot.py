@@ -8,7 +8,8 @@ pressure loop of the simplest kind that can be first order or not, per bladder,
 
 i.e. a PI loop on an integrating bladder: ki = 0 is the controllers' own first-order model with α = a;
 ki > 0 is underdamped for ki > a/4 (ζ = ½·sqrt(a/ki)). The two-state and four-state MPCs (committed
-ideal-profile identified files, default weights, T = 20, 300 Hz) see the true state (no estimator); the
+identified files, ideal profile unless run() is given profile='hardware'; default weights unless given;
+T = 20, 300 Hz) see the true state (no estimator); the
 four-state's model gets α = β = a. No bladder volumes, valves, fabric or drift: only the question "which
 pressure loop makes the two-state overshoot and the four-state not". Prints mean rise / settling /
 overshoot over the 8-step series (30° steps, held 5 s).
@@ -26,6 +27,7 @@ import numpy as np
 import pinocchio as pin
 
 from nmpc_arm.control.registry import make_controller
+from nmpc_arm.control.weights import MpcWeights
 from nmpc_arm.metrics import step_metrics
 from nmpc_arm.models import identified_path
 from nmpc_arm.params import grub, load_params
@@ -35,16 +37,17 @@ GOALS_DEG = (30.0, 60.0, 30.0, 0.0, -30.0, -60.0, -30.0, 0.0)
 
 
 def run(controller: str, a: float, ki: float, rate: float = math.inf, delay_s: float = 0.0175,
-        hold_s: float = 5.0) -> list:
-    """Per-step (rise [s], settling [s], overshoot [%]) of `controller` on the reduced loop."""
+        hold_s: float = 5.0, weights: MpcWeights | None = None, profile: str = "ideal") -> list:
+    """Per-step (rise [s], settling [s], overshoot [%]) of `controller` on the reduced loop; weights: the
+    MPC's (None: the controller's default); profile: whose identified files the MPCs are built on."""
     truth = grub()
     j, model = truth.joints[0], truth.model()
     data = model.createData()
     form = "impedance" if controller == "two-state" else "decoupled"
-    mp = load_params(identified_path("grub", form))
+    mp = load_params(identified_path("grub", form, profile))
     if controller == "four-state":
         mp = mp.with_joints([replace(mp.joints[0], alpha_per_s=a, beta_per_s=a)])
-    ctrl = make_controller(controller, mp)
+    ctrl = make_controller(controller, mp, weights)
     dt, sub = 1.0 / 300.0, 4
     h = dt / sub
     q, v, p, integ = 0.0, 0.0, np.array([50.0, 50.0]), np.zeros(2)

@@ -6,7 +6,7 @@
   against the model's k_s(q)·q.
 - hardware_pressure_motion.png: a 20 → 80 kPa step of bladder 0, the joint free (it swings 40°: the opening
   bladder 0 lags, the squeezed bladder 1 is pumped up) and locked in a force-sensor rig (as in the
-  paper's Fig. 5(a)), against the controllers' first-order model Ṗ = −α·P + α·Pd.
+  paper's Fig. 5(a)), against the first-order model Ṗ = −α·P + α·Pd at the PID's small-step α.
 - hardware_pressure_saturated.png: full steps 0 → 117.2 → 0 kPa (locked): the valve saturates (ISO 6358 flow
   from the 172.4 kPa supply; venting slows near atmosphere), against the first-order model.
 Written by `python -m nmpc_arm.actuator.figures DIR` (docs/figures is the committed copy).
@@ -24,7 +24,6 @@ import pinocchio as pin
 
 from ..params import ArmParams, grub
 from ..plant import PlantConfig, make_plant
-from .pid import PressurePidParams
 from .profile import HardwareParams, default_hardware
 
 LOCKED_STIFFNESS_NM_PER_RAD = 1e4  # a force-sensor rig: 10 N·m moves the joint by 1 mrad
@@ -39,13 +38,14 @@ def _locked(params: ArmParams) -> ArmParams:
 def pressure_response(params: ArmParams, hw: HardwareParams, p_start: tuple[float, float],
                       commands: list[tuple[float, tuple[float, float]]], seconds: float, locked: bool = False):
     """Bladder pressures (N, 2) [kPa] and angle (N,) [rad] of a one-joint arm at rest at p_start, given
-    (time [s], (Pd0, Pd1)) commands; also the first-order model's (N, 2) response to the same commands.
+    (time [s], (Pd0, Pd1)) commands; also the first-order model's (N, 2) response to the same commands, at
+    the α the PID is tuned to on a small step (bandwidth_scale·α).
     Returns (t (N,) [s], p, q, p_model)."""
     arm = _locked(params) if locked else params
     plant = make_plant(arm, PlantConfig(profile="hardware", hardware=hw),
                        x0=np.array([0.0, 0.0, *p_start]), seed=0)
     steps = int(round(seconds / plant.config.dt_s))
-    dt, alpha = plant.config.dt_s, arm.joints[0].alpha_per_s
+    dt, alpha = plant.config.dt_s, hw.pid.bandwidth_scale * arm.joints[0].alpha_per_s  # the PID's small-step α
     pend = sorted(commands)
     t, p, q, pm = [], [], [], []
     pd, model = np.array(p_start, float), np.array(p_start, float)
@@ -105,7 +105,8 @@ def write_figures(out_dir: str | Path, params: ArmParams | None = None) -> list[
     params = grub() if params is None else params
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    hw = replace(default_hardware(params).without("drift"), pid=PressurePidParams(sensor_noise_kpa=0.0))
+    hw = default_hardware(params).without("drift")
+    hw = replace(hw, pid=replace(hw.pid, sensor_noise_kpa=0.0))
     paths = []
 
     fig, axes = plt.subplots(1, 2, figsize=(11.0, 4.2))

@@ -34,6 +34,9 @@ EFFECT_TYPES = {
 }
 EFFECTS = tuple(EFFECT_TYPES)
 KINEMATIC_ERROR_SEED = 12  # the preset robots' (fixed) kinematic errors
+# The grub's pressure PID (its own valves and rig): a fifth of the bandwidth the default tuning gives, a
+# small step first order at α ≈ 3 1/s; fitted to Table 1's rise times (docs/model.md, calibration).
+GRUB_PID = PressurePidParams(bandwidth_scale=0.2)
 
 
 @dataclass(frozen=True)
@@ -85,7 +88,7 @@ def _check_names(names) -> None:
 def default_hardware(params) -> HardwareParams:
     """Every effect on, with the calibrated defaults (docs/model.md, 'The hardware profile'). The
     structural terms (base sway, link bending, kinematic errors) only for an arm (n_joints > 1): the
-    grub is a one-joint rig on a fixed base. params: an ArmParams."""
+    grub is a one-joint rig on a fixed base, with its own PID tuning (GRUB_PID). params: an ArmParams."""
     limits = [max(abs(j.q_min_rad), abs(j.q_max_rad)) for j in params.actuated_joints()]
     hw = HardwareParams(
         bladder=BladderParams(stroke_rad=max(2.0, max(limits) + 0.6)),
@@ -93,7 +96,7 @@ def default_hardware(params) -> HardwareParams:
         hysteresis=HysteresisParams(), friction=FrictionParams(), drift=DriftParams(), leak=LeakParams(),
     )
     if params.n_joints == 1:
-        return hw
+        return replace(hw, pid=GRUB_PID)
     heavy = tuple(i for i, b in enumerate(params.links) if b.mass_kg >= 0.3)
     frames = tuple(f for f in DEFAULT_MOCAP_FRAMES if int(f[4:]) <= params.n_joints)
     return replace(hw, base_sway=BaseSwayParams(), link_compliance=LinkComplianceParams(joints=heavy),
