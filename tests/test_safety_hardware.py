@@ -61,14 +61,15 @@ def transitions(log) -> list[tuple[int, str, str]]:
 
 def test_the_valve_model_closes_a_small_step_first_order_with_1_over_alpha_after_the_delays():
     """The inner PID is tuned so that a small step at tune_kpa, mid-stroke, closes with the time constant
-    1/α (actuator.pid): a 0.05 kPa step from 50 kPa at rest is P(t) = 50 + 0.05·(1 − e^(−α(t − d))) after
-    the delay d = actuation_s + tube_s, and exactly 50 before it."""
+    1/(s·α), s its bandwidth_scale (actuator.pid; the grub's GRUB_PID: s = 0.2): a 0.05 kPa step from
+    50 kPa at rest is P(t) = 50 + 0.05·(1 − e^(−s·α(t − d))) after the delay d = actuation_s + tube_s, and
+    exactly 50 before it."""
     params = hardware_without_leak("grub")
     model = HardwarePressureModel(params)
     hw = params.hardware
     d = hw.delay.actuation_s + hw.delay.tube_s
-    alpha = params.joints[0].alpha_per_s
-    assert hw.pid.tune_kpa == 50.0 and d > 0.0
+    alpha = hw.pid.bandwidth_scale * params.joints[0].alpha_per_s
+    assert hw.pid.tune_kpa == 50.0 and d > 0.0 and hw.pid.bandwidth_scale == 0.2
     p0, u = np.full(2, 50.0), np.full(2, 50.05)
     model.reset(0.0, p0, p0)
     t = np.arange(1, 151) / 300.0
