@@ -73,7 +73,9 @@ identify: $(STAMP)
 # The controllers' model forms do not contain the hardware's effects, so these fit it only approximately:
 # results/sysid_hw_*/sysid.json holds the fit quality (docs/model.md, 'The hardware profile'). The grub's coupled
 # fit holds γ0 at its bench value (--fix): on the hardware its free fit collapses the common scale (γ ~ 1e-4),
-# which the accelerometer EKF built on it cannot survive; the arm's scale is observable (docs/sysid.md).
+# which the accelerometer EKF built on it cannot survive; the arm's coupled scale is observable (gravity on each
+# joint depends on the others). The arm's per-joint forms hold γ0 at its bench value too: free, their scale
+# leaves the plausible range (shoulder flexion γ0 = 17.7 N·m/kPa against the preset's 0.16; docs/sysid.md).
 HW_DATA := nmpc_arm/data/hardware
 identify-hardware: $(STAMP)
 	mkdir -p $(HW_DATA)
@@ -84,7 +86,7 @@ identify-hardware: $(STAMP)
 	cp results/sysid_hw_grub/grub_identified.toml results/sysid_hw_grub_decoupled/grub_identified_*.toml $(HW_DATA)/
 	$(BIN)/nmpc-arm sysid --profile hardware --params king_louie_arm --out results/sysid_hw_arm \
 		--json results/sysid_hw_arm/sysid.json
-	$(BIN)/nmpc-arm sysid --profile hardware --params king_louie_arm --model-form decoupled \
+	$(BIN)/nmpc-arm sysid --profile hardware --params king_louie_arm --model-form decoupled --fix gamma0_nm_per_kpa \
 		--out results/sysid_hw_arm_decoupled --json results/sysid_hw_arm_decoupled/sysid.json
 	cp results/sysid_hw_arm/king_louie_arm_identified.toml \
 		results/sysid_hw_arm_decoupled/king_louie_arm_identified_*.toml $(HW_DATA)/

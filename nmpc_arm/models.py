@@ -133,9 +133,9 @@ def identified_models(true_params: ArmParams) -> ControllerModels:
     """Every committed identified form of true_params' arm, from the directory of its plant profile
     (module docstring); ParameterError if the coupled one is missing, and (from form()) when a controller
     asks for a missing form, naming the file and the make target. On the hardware profile a per-joint form
-    that has no hardware fit (the arm's: its fit's common scale leaves the plausible range, docs/model.md §5)
-    is the one identified on the ideal plant, said in the description ('ideal-plant fit') and on stderr:
-    such a controller runs on a model of another plant, as it would before a re-identification."""
+    that has no hardware fit (an arm identified there in its coupled form only) is the one identified on
+    the ideal plant, said in the description ('ideal-plant fit') and on stderr: such a controller runs on a
+    model of another plant, as it would before a re-identification."""
     profile, name = _profile(true_params), true_params.name
     found = {form: p for form in MODEL_FORMS if (p := identified_path(name, form, profile)) is not None}
     if "coupled" not in found:

@@ -20,7 +20,7 @@ from nmpc_arm.models import (
     identified_path,
     model_params,
 )
-from nmpc_arm.params import grub, load_params
+from nmpc_arm.params import grub, king_louie_arm, load_params
 
 DATA = Path(nmpc_arm.__file__).parent / "data"
 SUFFIX = {"coupled": "identified", "decoupled": "identified_decoupled", "impedance": "identified_impedance"}
@@ -40,26 +40,29 @@ def _assert_equals_file(params, path: Path) -> None:
             assert getattr(joint, key) == row[key], (path.name, joint.name, key)
 
 
+@pytest.mark.parametrize("arm", [grub, king_louie_arm])
 @pytest.mark.parametrize("profile, folder", [("ideal", DATA), ("hardware", DATA / "hardware")])
-def test_identified_models_come_from_the_plant_profiles_folder(profile, folder):
-    true = with_profile(grub(), profile)
+def test_identified_models_come_from_the_plant_profiles_folder(profile, folder, arm):
+    true = with_profile(arm(), profile)
     models = controller_models("identified", true)
     assert set(models.by_form) == set(MODEL_FORMS)
     for form in MODEL_FORMS:
-        path = folder / f"grub_{SUFFIX[form]}.toml"
-        assert Path(models.paths[form]) == path == identified_path("grub", form, profile)
+        path = folder / f"{arm().name}_{SUFFIX[form]}.toml"
+        assert Path(models.paths[form]) == path == identified_path(arm().name, form, profile)
         _assert_equals_file(models.form(form), path)
     assert model_params("identified", true)[0] == models.estimator()
     # the estimator of a per-joint controller gets the coupled file of the same profile
     assert estimator_model(models.for_controller("four-state"), profile) == models.estimator()
 
 
-def test_hardware_and_ideal_files_differ():
+@pytest.mark.parametrize("arm", [grub, king_louie_arm])
+def test_hardware_and_ideal_files_differ(arm):
     """The hardware profile's controllers are not silently given the ideal plant's models."""
-    ideal = controller_models("identified", grub())
-    hard = controller_models("identified", with_profile(grub(), "hardware"))
+    ideal = controller_models("identified", arm())
+    hard = controller_models("identified", with_profile(arm(), "hardware"))
     for form in MODEL_FORMS:
-        assert ideal.form(form).joints[0] != hard.form(form).joints[0]
+        for i in arm().actuated_indices:
+            assert ideal.form(form).joints[i] != hard.form(form).joints[i]
 
 
 def test_a_missing_file_is_named_with_its_make_target():
@@ -73,12 +76,18 @@ def test_a_missing_file_is_named_with_its_make_target():
         identified_path("grub", "coupled", "real")
 
 
-def test_a_hardware_form_without_a_hardware_fit_is_the_ideal_plants_fit_and_says_so(capsys):
-    """king_louie_arm has only its coupled form identified on the hardware plant: the per-joint forms are
-    the ideal-plant files, loaded as they are (value check against the file), and the substitution is
-    named in the description and on stderr."""
-    from nmpc_arm.params import king_louie_arm
+def test_a_hardware_form_without_a_hardware_fit_is_the_ideal_plants_fit_and_says_so(capsys, monkeypatch):
+    """An arm with only its coupled form identified on the hardware plant (king_louie_arm with its
+    per-joint hardware files hidden): the per-joint forms are the ideal-plant files, loaded as they are
+    (value check against the file), and the substitution is named in the description and on stderr."""
+    import nmpc_arm.models as models_module
 
+    real = models_module.identified_path
+
+    def coupled_only_on_hardware(arm_name, form="coupled", profile="ideal"):
+        return None if profile == "hardware" and form != "coupled" else real(arm_name, form, profile)
+
+    monkeypatch.setattr(models_module, "identified_path", coupled_only_on_hardware)
     hard = controller_models("identified", with_profile(king_louie_arm(), "hardware"))
     assert hard.paths["coupled"].endswith("hardware/king_louie_arm_identified.toml")
     decoupled = identified_path("king_louie_arm", "decoupled", "ideal")

@@ -159,15 +159,16 @@ def test_cli_writes_loadable_params_report_and_json(tmp_path):
 @pytest.mark.slow
 def test_cli_fix_holds_the_named_parameter_at_the_preset_value(tmp_path):
     """--fix gamma0_nm_per_kpa: the identified γ0 is the preset's exactly (a bench value), the other
-    parameters are still fitted (k0 recovered within 1 % on the noise-free ideal model); --fix with the
-    per-joint forms is refused, naming the flag."""
+    parameters are still fitted (k0 recovered within 1 % on the noise-free ideal model); a name that is
+    not a joint parameter is refused (exit 2)."""
     rc = main(["sysid", "--params", "grub", "--seconds", "15", "--noise", "off", "--plant", "ideal",
                "--fix", "gamma0_nm_per_kpa", "--out", str(tmp_path)])
     assert rc == 0
     got, preset = load_params(tmp_path / "grub_identified.toml").joints[0], grub().joints[0]
     assert got.gamma0_nm_per_kpa == preset.gamma0_nm_per_kpa
     assert got.k_stiff_nm_per_rad == pytest.approx(preset.k_stiff_nm_per_rad, rel=0.01)
-    assert main(["sysid", "--params", "grub", "--model-form", "decoupled", "--fix", "gamma0_nm_per_kpa"]) == 2
+    assert main(["sysid", "--params", "grub", "--model-form", "decoupled", "--plant", "ideal", "--seconds", "1",
+                 "--fix", "gamma"]) == 2
 
 
 # --------------------------------------------------------------------------- through the runner (plant='runner')

@@ -113,3 +113,26 @@ def test_per_joint_experiments_excite_one_joint_each():
         pd = logs[i].pd_kpa
         others = np.delete(pd, [2 * k, 2 * k + 1], axis=1)
         assert np.all(others == 0.0) and np.ptp(pd[:, 2 * k:2 * k + 2]) > 5.0
+
+
+def test_a_held_bench_gain_stays_and_the_other_parameters_are_recovered_within_1pct():
+    """fixed=('gamma0_nm_per_kpa',) (a bench γ0, `nmpc-arm sysid --model-form decoupled --fix`): on the
+    grub in the paper's own form (no gravity) γ0 is the preset's exactly and γ1, k0, k2, kd are the plant's
+    within 1 %; on a linear-impedance plant the impedance form's single γ is held at γ0 and k0, kd are
+    recovered. An unknown name is refused, naming it."""
+    truth = without_gravity(grub())
+    fixed = {"grub": ("gamma0_nm_per_kpa",)}
+    result = identify_per_joint(truth, excite_per_joint(truth, SECONDS, plant="ideal"), max_evaluations=EVALS,
+                                fixed=fixed)
+    got, want = result.decoupled.joints[0], truth.joints[0]
+    assert got.gamma0_nm_per_kpa == want.gamma0_nm_per_kpa
+    for name in FIELDS[1:5]:
+        assert getattr(got, name) == pytest.approx(getattr(want, name), rel=0.01), name
+    lin = linear_impedance(truth)
+    fit = fit_joint_form(lin, excite_per_joint(lin, SECONDS, plant="ideal")[0], 0, "impedance",
+                         max_evaluations=EVALS, fixed=fixed["grub"])
+    assert fit.value("gamma_nm_per_kpa") == lin.joints[0].gamma0_nm_per_kpa
+    assert fit.value("k_stiff_nm_per_rad") == pytest.approx(lin.joints[0].k_stiff_nm_per_rad, rel=0.01)
+    assert fit.value("kd_nms_per_rad") == pytest.approx(lin.joints[0].kd_nms_per_rad, rel=0.01)
+    with pytest.raises(ParameterError, match="fixed"):
+        identify_per_joint(truth, excite_per_joint(truth, 1.0, plant="ideal"), fixed={"grub": ("gamma",)})

@@ -36,10 +36,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="'runner' only: angles from the raw sensor streams (per-sample mocap fits; accelerometer "
                         "smoother) or the in-loop estimator's filtered estimate [%(default)s]")
     p.add_argument("--fix", action="append", default=None, metavar="NAME",
-                   help="'coupled' form: hold this joint parameter of every actuated joint at the preset's value "
-                        "(repeatable), e.g. gamma0_nm_per_kpa, measured on a bench (the paper's blocked-torque rig, "
-                        "Fig. 5(a)): it fixes the common scale that the grub's overdamped motion barely shows "
-                        "(docs/sysid.md) [none]")
+                   help="hold this joint parameter of every actuated joint at the preset's value (repeatable), "
+                        "e.g. gamma0_nm_per_kpa, measured on a bench (the paper's blocked-torque rig, Fig. 5(a)): it "
+                        "fixes the common scale that the motion barely shows (the grub's; the hardware arm's "
+                        "per-joint forms). With --model-form decoupled a held gamma0 or gamma1 holds the impedance "
+                        "form's single gamma (docs/sysid.md) [none]")
     p.add_argument("--seeds", type=positive_int, default=1,
                    help="repeat the experiment and identification with seeds --seed .. --seed+N-1 (excitation, "
                         "sensor noise, plant drift) and report each parameter's mean, std, min and max over them; "
@@ -69,15 +70,13 @@ def run(args: argparse.Namespace) -> int:
         kw = {"plant": "runner", "sensors": sensors, "angles": args.angles}
     else:
         kw = {"plant": args.plant, "noise": SensorNoise() if args.noise == "default" else NOISE_OFF}
+    fixed = {j.name: tuple(args.fix) for j in truth.actuated_joints()} if args.fix else None
     if per_joint:
-        if args.fix:
-            raise ParameterError("--fix", args.fix, "only with --model-form coupled", "nmpc-arm sysid")
         if args.seeds > 1:
             raise ParameterError("--seeds", args.seeds, "1 with --model-form decoupled (spread: coupled form only)",
                                  "nmpc-arm sysid")
-        return _run_per_joint(args, truth, seconds, kw)
+        return _run_per_joint(args, truth, seconds, kw, fixed)
     log = excite_and_log(truth, seconds, seed=args.seed, **kw)
-    fixed = {j.name: tuple(args.fix) for j in truth.actuated_joints()} if args.fix else None
     result = identify(truth, log, fixed=fixed)
     out = Path(args.out) if args.out else None
     payload = {"seconds": seconds, "noise": args.noise, "plant": args.plant, "profile": args.profile,
@@ -112,7 +111,7 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _run_per_joint(args: argparse.Namespace, truth, seconds: float, kw: dict) -> int:
+def _run_per_joint(args: argparse.Namespace, truth, seconds: float, kw: dict, fixed: dict | None) -> int:
     """--model-form decoupled: one experiment per joint, both per-joint forms, their TOML files."""
     from ..files import safe_filename
     from ..params import save_params
@@ -121,9 +120,9 @@ def _run_per_joint(args: argparse.Namespace, truth, seconds: float, kw: dict) ->
     from ..sysid.report import write_per_joint_report
 
     logs = excite_per_joint(truth, seconds, seed=args.seed, **kw)
-    result = identify_per_joint(truth, logs)
+    result = identify_per_joint(truth, logs, fixed=fixed)
     payload = {"model_form": "decoupled", "seconds_per_joint": seconds, "noise": args.noise, "plant": args.plant,
-               "profile": args.profile, **result.to_dict(truth)}
+               "profile": args.profile, "fixed": list(args.fix or ()), **result.to_dict(truth)}
     out = Path(args.out) if args.out else None
     if out is not None:
         payload["params_files"] = {

@@ -83,11 +83,32 @@ def _expand(form: str, theta: np.ndarray) -> np.ndarray:
     return np.array([g, g, k0, 0.0, kd, 1.0])
 
 
+def held_values(form: str, joint, fixed: tuple[str, ...] = ()) -> dict[int, float]:
+    """The parameters of `form` held at `joint`'s values (column index in the form's names -> value),
+    for `fixed` names of THETA_NAMES (a bench measurement, e.g. gamma0_nm_per_kpa). In the impedance
+    form a held γ0 or γ1 holds its single γ (at the mean of the held gains), k2 is 0 anyway."""
+    for name in fixed:
+        if name not in THETA_NAMES:
+            raise ParameterError("fixed", name, f"one of {THETA_NAMES}", f"joint '{joint.name}'")
+    if form == "decoupled":
+        return {THETA_NAMES.index(n): float(getattr(joint, n)) for n in fixed}
+    held = {}
+    gammas = [float(getattr(joint, n)) for n in THETA_NAMES[:2] if n in fixed]
+    if gammas:
+        held[0] = float(np.mean(gammas))
+    for col, name in ((1, "k_stiff_nm_per_rad"), (2, "kd_nms_per_rad")):
+        if name in fixed:
+            held[col] = float(getattr(joint, name))
+    return held
+
+
 def fit_joint_form(params: ArmParams, log: ExperimentLog, joint_index: int, form: str = "decoupled", *,
                    refine: bool = True, window_s: float = 0.1, cond_limit: float = COND_LIMIT,
-                   max_evaluations: int = 1500) -> JointFit:
+                   max_evaluations: int = 1500, fixed: tuple[str, ...] = ()) -> JointFit:
     """Fit one actuated joint of `params` (geometry and link bodies known) in `form` ('decoupled':
-    THETA_NAMES; 'impedance': IMPEDANCE_NAMES) to its own experiment log (module docstring)."""
+    THETA_NAMES; 'impedance': IMPEDANCE_NAMES) to its own experiment log (module docstring). fixed:
+    THETA_NAMES held at params' values (held_values), e.g. a bench γ0 that fixes the common scale; the
+    JointFit's names and θ are the form's full set, the held ones at their values."""
     if form not in PER_JOINT_FORMS:
         raise ParameterError("form", form, f"one of {PER_JOINT_FORMS}", "fit_joint_form")
     if joint_index not in params.actuated_indices:
@@ -107,7 +128,13 @@ def fit_joint_form(params: ArmParams, log: ExperimentLog, joint_index: int, form
     else:
         y, names = np.column_stack([p0 - p1, -qi, -vi]), IMPEDANCE_NAMES
     trim = slice(sm.window, log.n_samples - sm.window)
-    est, cond = least_squares_joint(y[trim], (m_ii * sm.a[:, joint_index])[trim], names, jp.name, cond_limit)
+    held = held_values(form, jp, fixed)
+    free = [c for c in range(len(names)) if c not in held]
+    est = np.zeros(len(names))
+    est[list(held)] = list(held.values())
+    target = m_ii * sm.a[:, joint_index] - y[:, list(held)] @ est[list(held)]
+    est[free], cond = least_squares_joint(y[trim][:, free], target[trim], tuple(names[c] for c in free), jp.name,
+                                          cond_limit)
     q_meas = log.q_rad[:, joint_index]
     if not refine:
         nan = np.full(log.n_samples, np.nan)
@@ -116,16 +143,20 @@ def fit_joint_form(params: ArmParams, log: ExperimentLog, joint_index: int, form
     u = _sim_inputs(p0, p1, m_ii, np.zeros(log.n_samples))
     x0 = np.array([sm.q[0, joint_index], sm.v[0, joint_index]])
 
-    def q_of(th: np.ndarray) -> np.ndarray:
+    def q_of(th_free: np.ndarray) -> np.ndarray:
+        th = est.copy()
+        th[free] = th_free
         return sim.simulate(x0, u, _expand(form, th))[0]
 
     # Start: the least-squares values (a non-positive one at 0.1 % of the largest, the refinement is in
     # log θ); refine_angle_fit first moves them along the direction only the known inertia fixes — every
     # parameter times one factor — along which noise in the differentiated angles shrinks least squares
     # (errors-in-variables: up to 30x on the arm's light wrist).
-    start = np.where(est > 0.0, est, 1e-3 * np.abs(est).max())
+    est_free = est[free]
+    start = np.where(est_free > 0.0, est_free, 1e-3 * np.abs(est_free).max())
     ref = refine_angle_fit(q_of, q_meas, start, max_evaluations)
-    theta_ref = ref.theta
+    theta_ref = est.copy()
+    theta_ref[free] = ref.theta
     q_ls, v_ls = sim.simulate(x0, u, _expand(form, np.maximum(est, 0.0)))
     q_ref, v_ref = sim.simulate(x0, u, _expand(form, theta_ref))
     err = q_ref - q_meas
@@ -172,11 +203,14 @@ class PerJointSysidResult:
         return rows
 
     def to_dict(self, truth: ArmParams | None = None) -> dict:
-        """Plain dict for the results JSON: estimates, fit quality per joint and bladder, and (with the
+        """Plain dict for the results JSON: estimates, fit quality per joint (angle MAE of least squares and
+        refined, RMS and VAF of the refined simulated angle) and bladder, and (with the
         true arm) each form's static rest error at ±30° and 60° goals (static_rest_error_deg)."""
         out = {"estimates": self.table(),
                "joints": [{"form": form, "joint": f.joint, "cond": f.cond, "mae_ls_deg": np.degrees(f.mae_ls_rad),
-                           "mae_refined_deg": np.degrees(f.mae_refined_rad), "evaluations": f.evaluations}
+                           "mae_refined_deg": np.degrees(f.mae_refined_rad),
+                           "rms_refined_deg": np.degrees(f.rms_refined_rad), "vaf_pct": f.vaf_pct,
+                           "evaluations": f.evaluations}
                           for form, fits in self.fits.items() for f in fits],
                "pressures": [{"bladder": p.bladder, "vaf_pct": p.vaf_pct, "rms_kpa": p.rms_kpa}
                              for p in self.pressures]}
@@ -191,10 +225,12 @@ class PerJointSysidResult:
 
 
 def identify_per_joint(nominal: ArmParams, logs: dict[int, ExperimentLog], *, refine: bool = True,
-                       max_evaluations: int = 1500) -> PerJointSysidResult:
+                       max_evaluations: int = 1500, fixed: dict[str, tuple[str, ...]] | None = None
+                       ) -> PerJointSysidResult:
     """Both per-joint forms of every actuated joint from its own experiment (logs: joint index -> log,
     excite_per_joint), and each joint's pressure model from the same log. nominal provides geometry,
-    link bodies, limits and the passive joints."""
+    link bodies, limits, the passive joints and the values held by `fixed` (joint name -> THETA_NAMES,
+    as in mechanics.fit_joints; see fit_joint_form)."""
     nominal = replace(nominal, hardware=None)  # the identified models are the controllers': no hardware table
     missing = [i for i in nominal.actuated_indices if i not in logs]
     if missing:
@@ -209,7 +245,8 @@ def identify_per_joint(nominal: ArmParams, logs: dict[int, ExperimentLog], *, re
         alpha_beta[i] = (float(np.mean([p.alpha_per_s for p in pair])), float(np.mean([p.beta_per_s for p in pair])))
     fits, out = {}, {}
     for form in PER_JOINT_FORMS:
-        fits[form] = tuple(fit_joint_form(nominal, logs[i], i, form, refine=refine, max_evaluations=max_evaluations)
+        fits[form] = tuple(fit_joint_form(nominal, logs[i], i, form, refine=refine, max_evaluations=max_evaluations,
+                                          fixed=tuple((fixed or {}).get(nominal.joints[i].name, ())))
                            for i in nominal.actuated_indices)
         joints = list(nominal.joints)
         for fit, i in zip(fits[form], nominal.actuated_indices, strict=True):
@@ -246,4 +283,4 @@ def static_rest_error_deg(model: ArmParams, truth: ArmParams, joint_index: int, 
 
 
 __all__ = ["IMPEDANCE_NAMES", "MODEL_FORMS", "PER_JOINT_FORMS", "PerJointSysidResult", "excite_per_joint",
-           "fit_joint_form", "identify_per_joint", "static_rest_error_deg", "without_gravity"]
+           "fit_joint_form", "held_values", "identify_per_joint", "static_rest_error_deg", "without_gravity"]

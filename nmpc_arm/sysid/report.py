@@ -151,10 +151,13 @@ def write_per_joint_report(result, logs: dict[int, ExperimentLog], out_dir: str 
     for row in d["estimates"]:
         lines.append(f"| {row['form']} | {row['joint']} | {row['parameter']} | {_fmt(row['least_squares'])} | "
                      f"{_fmt(row['refined'])} | {_fmt(row['nominal'])} |")
-    lines += ["", "| form | joint | cond | angle MAE LS [deg] | angle MAE refined [deg] |", "|---|---|---|---|---|"]
+    lines += ["", "| form | joint | cond | angle MAE LS [deg] | angle MAE refined [deg] | RMS refined [deg] | "
+              "VAF refined [%] |", "|---|---|---|---|---|---|---|"]
     for j in d["joints"]:
         lines.append(f"| {j['form']} | {j['joint']} | {j['cond']:.1f} | {j['mae_ls_deg']:.4f} | "
-                     f"{j['mae_refined_deg']:.4f} |")
+                     f"{j['mae_refined_deg']:.4f} | {j['rms_refined_deg']:.4f} | {j['vaf_pct']:.3f} |")
+    lines += ["", "| bladder | VAF [%] | RMS [kPa] |", "|---|---|---|"]
+    lines += [f"| {p['bladder']} | {p['vaf_pct']:.3f} | {p['rms_kpa']:.3f} |" for p in d["pressures"]]
     if "static_rest_error_deg" in d:
         goals = ", ".join(f"{g:g}" for g in d["static_rest_goals_deg"])
         lines += ["", f"## Static rest error on the true arm [deg], joint alone, goals {goals} deg", "",
