@@ -56,8 +56,8 @@ def test_a_bad_parameter_file_gives_one_line_and_code_2(tmp_path, capsys):
 
 
 def test_sigint_exits_130_with_one_line(tmp_path):
-    cmd = [sys.executable, "-m", "nmpc_arm.cli", "step-series", "--params", "grub", "--full", "--oracle",
-           "--out", str(tmp_path)]
+    cmd = [sys.executable, "-m", "nmpc_arm.cli", "step-series", "--params", "grub", "--plant", "ideal", "--full",
+           "--oracle", "--out", str(tmp_path)]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env={**os.environ, "PYTHONUNBUFFERED": "1"})
     try:

@@ -302,10 +302,11 @@ def test_compare_config_defaults_kinds_and_bad_names():
         CompareConfig(controllers=("four-state", "four-state-gff"), coupled="four-state-gff")
 
 
-def test_every_experiment_defaults_to_the_ideal_plant_and_the_auto_command_delay():
-    """`--plant ideal` (until the hardware profile has every controller's model: issue 12) and
-    `--command-delay auto` by default for every experiment command (sysid identifies the ideal profile by
-    default); 'auto' is the solve time on the hardware plant and no delay on the ideal one; each experiment
+def test_every_experiment_defaults_to_the_hardware_plant_and_the_auto_command_delay():
+    """`--plant hardware` (issue 12: every model form of both arms is identified on it) and
+    `--command-delay auto` by default for every experiment command, the robot process included; `bench`
+    stays on the ideal plant (a solve-time benchmark) and sysid identifies the ideal profile by
+    default; 'auto' is the solve time on the hardware plant and no delay on the ideal one; each experiment
     config hands the delay to its trials, and a trial's run applies it (the log records it); bad values name
     the allowed ones."""
     from nmpc_arm.actuator import with_profile
@@ -317,9 +318,11 @@ def test_every_experiment_defaults_to_the_ideal_plant_and_the_auto_command_delay
     from nmpc_arm.study.kinds import kind_options
 
     parser = cli.build_parser()
-    for name in ("compare", "step-series", "multi-step", "repeatability", "pick-place"):
+    for name in ("compare", "step-series", "multi-step", "repeatability", "pick-place", "robustness"):
         args = parser.parse_args([name])
-        assert (args.plant, args.command_delay) == ("ideal", "auto"), name
+        assert (args.plant, args.command_delay) == ("hardware", "auto"), name
+    assert parser.parse_args(["realtime"]).plant == parser.parse_args(["robot-sim"]).plant == "hardware"
+    assert parser.parse_args(["bench"]).plant == "ideal"
     assert parser.parse_args(["sysid"]).profile == "ideal"
     assert not hasattr(parser.parse_args(["realtime"]), "command_delay")  # wall clock: its delays are real
     args = parser.parse_args(["repeatability", "--command-delay", "period"])

@@ -38,7 +38,7 @@ def demo(tmp_path_factory):
 
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(compare_module, "CompareConfig", tiny)
-        assert cli.main(["compare", "--oracle", "--controllers", *NAMES, "--out", str(out),
+        assert cli.main(["compare", "--plant", "ideal", "--oracle", "--controllers", *NAMES, "--out", str(out),
                          "--json", str(out / "compare.json")]) == 0
     return out, json.loads((out / "compare.json").read_text()), (out / "index.html").read_text()
 

@@ -22,18 +22,18 @@ def add_model_arg(parser: argparse.ArgumentParser) -> None:
                              "model form), truth or a TOML path [%(default)s]")
 
 
-# The experiments' default plant. Issue 12 wants the hardware profile (docs/model.md §5); it stays 'ideal'
-# until the hardware profile is calibrated and every controller has a model identified on it: the arm's
-# per-joint forms (four-state, two-state) cannot yet be identified there (the fit's common scale leaves
-# the plausible range), so `--plant hardware` with them stops with a clear missing-file error.
-DEFAULT_PLANT = "ideal"
+# The experiments' default plant (issue 12): the hardware profile (docs/model.md §5), on which every model
+# form of both arms is identified (nmpc_arm/data/hardware/, `make identify-hardware`). `--plant ideal` is the
+# plant the controllers' model describes (the golden logs' plant). `nmpc-arm bench` keeps 'ideal': a
+# solve-time benchmark, a function of its seed.
+DEFAULT_PLANT = "hardware"
 
 
-def add_plant_arg(parser: argparse.ArgumentParser) -> None:
-    """--plant: the plant profile the experiment runs on (actuator.with_profile)."""
+def add_plant_arg(parser: argparse.ArgumentParser, default: str = DEFAULT_PLANT) -> None:
+    """--plant: the plant profile the experiment runs on (actuator.with_profile) [default]."""
     from ..actuator.profile import PLANT_PROFILES
 
-    parser.add_argument("--plant", choices=PLANT_PROFILES, default=DEFAULT_PLANT,
+    parser.add_argument("--plant", choices=PLANT_PROFILES, default=default,
                         help="the simulated robot: 'hardware' (physical pneumatics, fabric, drift, delays, base "
                              "sway, bending, kinematic errors) or 'ideal' (the plant the controllers' model "
                              "describes) [%(default)s]")

@@ -143,7 +143,7 @@ def _run_multi_step(args: argparse.Namespace) -> int:
 
 
 def _register_repeatability(sub: argparse._SubParsersAction) -> None:
-    p = add_experiment_parser(sub, "repeatability", "arm: repeatability per pose (the paper's 99.8 % radius, ISO 9283 "
+    p = add_experiment_parser(sub, "repeatability", "arm: repeatability per pose (the paper's 99.8 %% radius, ISO 9283 "
                               "RP) and accuracy", _run_repeatability, ("four-state",), several=False)
     p.add_argument("--trials", type=positive_int, default=None, help="trials per pose (default 3, --full 10)")
     p.add_argument("--protocol", choices=("independent", "continuous", "both"), default="independent",
@@ -239,7 +239,7 @@ def _register_bench(sub: argparse._SubParsersAction) -> None:
                    help="controller (repeat for several) [every one without an observer]")
     p.add_argument("--duration", type=float, default=2.0, help="closed-loop seconds per controller [%(default)s]")
     add_model_arg(p)
-    add_plant_arg(p)
+    add_plant_arg(p, default="ideal")
     p.set_defaults(func=_run_bench)
 
 
