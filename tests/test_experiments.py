@@ -302,8 +302,8 @@ def test_compare_config_defaults_kinds_and_bad_names():
         CompareConfig(controllers=("four-state", "four-state-gff"), coupled="four-state-gff")
 
 
-def test_every_experiment_defaults_to_the_hardware_plant_and_the_auto_command_delay():
-    """`--plant hardware` (issue 12: every model form of both arms is identified on it) and
+def test_every_experiment_defaults_to_the_ideal_plant_and_the_auto_command_delay():
+    """`--plant ideal` (until the hardware profile is calibrated: commands/_common.DEFAULT_PLANT) and
     `--command-delay auto` by default for every experiment command, the robot process included; `bench`
     stays on the ideal plant (a solve-time benchmark) and sysid identifies the ideal profile by
     default; 'auto' is the solve time on the hardware plant and no delay on the ideal one; each experiment
@@ -318,10 +318,13 @@ def test_every_experiment_defaults_to_the_hardware_plant_and_the_auto_command_de
     from nmpc_arm.study.kinds import kind_options
 
     parser = cli.build_parser()
-    for name in ("compare", "step-series", "multi-step", "repeatability", "pick-place", "robustness"):
+    for name in ("compare", "step-series", "multi-step", "repeatability", "pick-place"):
         args = parser.parse_args([name])
-        assert (args.plant, args.command_delay) == ("hardware", "auto"), name
-    assert parser.parse_args(["realtime"]).plant == parser.parse_args(["robot-sim"]).plant == "hardware"
+        assert (args.plant, args.command_delay) == ("ideal", "auto"), name
+    # the robustness ensemble's delay and drift exist only on the hardware plant
+    assert (parser.parse_args(["robustness"]).plant, parser.parse_args(["robustness"]).command_delay) == (
+        "hardware", "auto")
+    assert parser.parse_args(["realtime"]).plant == parser.parse_args(["robot-sim"]).plant == "ideal"
     assert parser.parse_args(["bench"]).plant == "ideal"
     assert parser.parse_args(["sysid"]).profile == "ideal"
     assert not hasattr(parser.parse_args(["realtime"]), "command_delay")  # wall clock: its delays are real

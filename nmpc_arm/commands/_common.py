@@ -22,11 +22,13 @@ def add_model_arg(parser: argparse.ArgumentParser) -> None:
                              "model form), truth or a TOML path [%(default)s]")
 
 
-# The experiments' default plant (issue 12): the hardware profile (docs/model.md §5), on which every model
-# form of both arms is identified (nmpc_arm/data/hardware/, `make identify-hardware`). `--plant ideal` is the
-# plant the controllers' model describes (the golden logs' plant). `nmpc-arm bench` keeps 'ideal': a
-# solve-time benchmark, a function of its seed.
-DEFAULT_PLANT = "hardware"
+# The experiments' default plant. Issue 12 wants the hardware profile (docs/model.md §5). Every model form of
+# both arms is now identified on it (nmpc_arm/data/hardware/), but the profile is not calibrated: the grub
+# misses Table 1's two-state overshoot and on the arm every controller limit-cycles at 3-5 Hz (RP 3-20x the
+# paper's). Until it is, the default stays the plant the controllers' model describes (the golden logs'
+# plant); `--plant hardware` runs the rest. `nmpc-arm bench` keeps 'ideal' either way (a solve-time
+# benchmark, a function of its seed).
+DEFAULT_PLANT = "ideal"
 
 
 def add_plant_arg(parser: argparse.ArgumentParser, default: str = DEFAULT_PLANT) -> None:
@@ -114,17 +116,13 @@ def add_experiment_parser(sub: argparse._SubParsersAction, name: str, help_text:
 def resolve_run(args: argparse.Namespace) -> tuple[Any, Any, str]:
     """(true params, the controllers' models (models.ControllerModels: each controller's own form), model
     description) from parsed --params / --model / --plant (the true params carry the hardware of the
-    'hardware' profile; the models never do). Says on stderr what is about to run."""
+    'hardware' profile; the models never do)."""
     from ..actuator.profile import with_profile
-    from ..console import progress
     from ..models import controller_models
     from ..params import resolve_params
 
-    profile = getattr(args, "plant", "ideal")
-    true_params = with_profile(resolve_params(args.params), profile)
+    true_params = with_profile(resolve_params(args.params), getattr(args, "plant", "ideal"))
     models = controller_models(args.model, true_params)
-    command = getattr(args, "command", "nmpc-arm")
-    progress(f"{command}: {args.params} on the {profile} plant; controllers' model: {models.description}")
     return true_params, models, models.description
 
 

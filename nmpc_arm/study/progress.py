@@ -20,7 +20,8 @@ def _clock(seconds: float) -> str:
 
 
 class SweepProgress:
-    """total: trials to run; label: the line's prefix; stream: default stderr."""
+    """total: trials to run; label: the line's prefix; stream: default stderr. Says at once how many trials
+    are to run (the empty bar on a terminal)."""
 
     def __init__(self, total: int, label: str = "sweep", stream: TextIO | None = None) -> None:
         self.total, self.label = total, label
@@ -28,6 +29,8 @@ class SweepProgress:
         self.done = self.failed = 0
         self.start = time.perf_counter()
         self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        print(f"\r{self.line()}" if self.tty else f"{label}: {total} trials to run", end="" if self.tty else "\n",
+              file=self.stream, flush=True)   # the run has started: its size, before the first trial ends
 
     def line(self) -> str:
         elapsed = time.perf_counter() - self.start
