@@ -15,8 +15,10 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/nmpc-arm compare --out results/demo --json results/demo/compare.json
 
+# The suite on both cores (pytest-xdist; tests/conftest.py shares the compiled-code cache between the workers).
+PYTEST_WORKERS ?= 2
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n $(PYTEST_WORKERS)
 
 # The fuzz properties of the test suite with many more cases (the suite itself runs 40 per property).
 fuzz: $(STAMP)

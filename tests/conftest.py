@@ -40,8 +40,13 @@ def arm_models(arm):
 
 @pytest.fixture(scope="session")
 def cache(tmp_path_factory):
-    """A private compiled-code cache directory for the session."""
-    return str(tmp_path_factory.mktemp("nmpc_arm_cache"))
+    """A private compiled-code cache directory for the session, shared by the session's pytest-xdist
+    workers (libraries are written atomically, codegen.compile_library), so each compiles once."""
+    if not os.environ.get("PYTEST_XDIST_WORKER"):
+        return str(tmp_path_factory.mktemp("nmpc_arm_cache"))
+    shared = tmp_path_factory.getbasetemp().parent / "nmpc_arm_cache"
+    shared.mkdir(mode=0o700, exist_ok=True)
+    return str(shared)
 
 
 @pytest.fixture(scope="session")
