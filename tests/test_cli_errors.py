@@ -56,8 +56,7 @@ def test_a_bad_parameter_file_gives_one_line_and_code_2(tmp_path, capsys):
 
 
 def test_sigint_exits_130_with_one_line(tmp_path):
-    # controllers without Ipopt: CasADi's Ipopt interface takes a SIGINT during a solve as a solver
-    # exception (return status NonIpopt_Exception_Thrown), which the NMPC reports as one fallback step
+    # (Ctrl-C inside an Ipopt solve: tests/test_nmpc.py::test_ctrl_c_during_an_ipopt_solve_stops_the_run)
     cmd = [sys.executable, "-m", "nmpc_arm.cli", "step-series", "--params", "grub", "--plant", "ideal", "--full",
            "--oracle", "--controller", "two-state", "--controller", "four-state", "--out", str(tmp_path)]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,

@@ -222,3 +222,58 @@ def test_any_state_and_goal_give_a_finite_in_limit_command(q, v, p, u_prev, goal
     assert np.all(np.isfinite(r.u_kpa))
     assert np.all(r.u_kpa >= _LIM.p_min_kpa) and np.all(r.u_kpa <= _LIM.p_max_kpa)
     assert np.all(np.abs(r.u_kpa - u_ref) <= _LIM.slew_per_step_kpa + SLEW_TOL_KPA)
+
+
+_INTERRUPTED_RUN = """
+import os, signal, sys, threading, time
+from nmpc_arm.control.registry import make_controller
+from nmpc_arm.experiments.setup import TrialSpec, run_trial
+from nmpc_arm.params import grub
+from nmpc_arm.runner import GoalSchedule
+params = grub()
+ctrl = make_controller("nmpc", params)
+threading.Timer(2.0, lambda: os.kill(os.getpid(), signal.SIGINT)).start()
+t0 = time.perf_counter()
+try:
+    run_trial(params, ctrl, TrialSpec(GoalSchedule.constant((0.5,)), 30.0, (), oracle=True))
+except KeyboardInterrupt:
+    print(f"interrupted after {time.perf_counter() - t0:.2f} s")
+    sys.exit(0)
+print("ran to the end")
+"""
+
+
+def test_ctrl_c_during_an_ipopt_solve_stops_the_run():
+    """CasADi's Ipopt interface takes a SIGINT inside a solve as a solver exception (status
+    NonIpopt_Exception_Thrown): the NMPC re-raises it as KeyboardInterrupt instead of reporting a fallback
+    step and running on (a 30 s grub run, SIGINT at 2 s; the signal lands inside a solve, where the NMPC
+    spends nearly all of a step)."""
+    import subprocess
+    import sys
+
+    done = subprocess.run([sys.executable, "-c", _INTERRUPTED_RUN], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0 and "interrupted after" in done.stdout, (done.stdout, done.stderr[-2000:])
+    assert float(done.stdout.split("interrupted after")[1].split()[0]) < 20.0
+
+
+def test_interrupt_guard_reraises_a_sigint_the_block_swallowed():
+    """A KeyboardInterrupt caught inside the guarded block (as CasADi's Ipopt interface does) is raised
+    again after it; the previous SIGINT handler is back afterwards; without a signal nothing is raised."""
+    import signal
+    import threading
+
+    from nmpc_arm.control.interrupt import interrupt_guard
+
+    if threading.current_thread() is not threading.main_thread():
+        pytest.skip("signals are delivered to the main thread only")
+    before = signal.getsignal(signal.SIGINT)
+    with interrupt_guard() as record:
+        pass
+    assert not record.interrupted
+    with pytest.raises(KeyboardInterrupt):
+        with interrupt_guard():
+            try:
+                signal.raise_signal(signal.SIGINT)
+            except KeyboardInterrupt:
+                pass
+    assert signal.getsignal(signal.SIGINT) is before

@@ -42,6 +42,7 @@ from ..params import ArmParams
 from ..signals import ControlStep, StateEstimate
 from .base import CommandLimits, check_estimate, check_goal, check_mpc_settings, check_reset
 from .grid import StageGrid
+from .interrupt import interrupt_guard
 from .settings import MpcSettings, NmpcSettings
 from .terminal import LqrTerminalCost
 from .weights import MpcWeights
@@ -464,7 +465,8 @@ class CoupledNmpc:
             else:
                 w, lam_w, lam_g = self._warm
                 args.update(x0=w[self._shift_w], lam_x0=lam_w[self._shift_w], lam_g0=lam_g[self._shift_g])
-            sol = solver(**args)
+            with interrupt_guard():   # Ipopt takes a Ctrl-C as a solver exception: re-raised after it
+                sol = solver(**args)
             stats = solver.stats()
             status, iters = str(stats.get("return_status", "unknown")), int(stats.get("iter_count", 0))
             w_opt = np.asarray(sol["x"], dtype=float).reshape(-1)
