@@ -95,6 +95,32 @@ def _spin(seconds: float) -> str:
     return "finished"
 
 
+def test_an_expiry_the_call_swallowed_is_sent_again():
+    """Python drops an exception raised inside a gc callback or __del__ (Dask's GC diagnostics run one in
+    every worker): the first expiry is lost, as here, where the call swallows exactly one BaseException;
+    the expiry is re-sent (study.timeout.RESEND_S) and the call still stops well within its 30 s."""
+    from nmpc_arm.study.timeout import RESEND_S
+
+    swallowed = []
+
+    def call():
+        end = time.perf_counter() + 30.0
+        while True:
+            try:
+                while time.perf_counter() < end:
+                    sum(range(100))
+                return "finished"
+            except BaseException as exc:  # stands in for the interpreter dropping it
+                if swallowed:
+                    raise
+                swallowed.append(exc)
+
+    t0 = time.perf_counter()
+    with pytest.raises(TrialTimeoutError):
+        call_with_time_limit(call, 0.3)
+    assert len(swallowed) == 1 and 0.3 + RESEND_S <= time.perf_counter() - t0 < 5.0
+
+
 def test_time_limit_stops_a_python_loop_in_a_worker_thread_and_spares_a_quick_call():
     out = {}
 

@@ -5,7 +5,9 @@ call_with_time_limit(fn, limit_s) arms a timer; when it fires before fn returns,
 asynchronously in the calling thread (CPython's PyThreadState_SetAsyncExc). It is raised when that thread
 next runs Python code, so a call stuck inside one long C routine stops after it returns: for a closed-loop
 run, within one control step. The injected exception derives from BaseException, so the trial code's
-``except Exception`` handlers cannot swallow it; it leaves as TrialTimeoutError.
+``except Exception`` handlers cannot swallow it; it leaves as TrialTimeoutError. Python itself drops an
+exception raised inside a gc callback or a ``__del__`` (Dask's GC diagnostics run one), so the expiry is
+re-sent every RESEND_S until the call has stopped.
 """
 
 from __future__ import annotations
@@ -29,6 +31,9 @@ class TrialTimeoutError(NmpcArmError, TimeoutError):
         super().__init__(f"the trial ran past its time limit of {limit_s:g} s")
 
 
+RESEND_S = 0.05  # [s] between expiries re-sent to a call that runs on past its limit
+
+
 class _Expired(BaseException):
     """Raised asynchronously in the limited thread (never seen outside call_with_time_limit)."""
 
@@ -48,26 +53,37 @@ def call_with_time_limit(fn: Callable[[], T], limit_s: float | None) -> T:
         raise ParameterError("time_limit_s", limit_s, "a finite number > 0 [s], or None", "call_with_time_limit")
     thread_id = threading.get_ident()
     lock = threading.Lock()
+    done = threading.Event()
     state = {"armed": True, "fired": False}
 
-    def expire() -> None:
-        with lock:
-            if state["armed"]:
+    def watch() -> None:
+        """At the limit, raise _Expired in the limited thread; again every RESEND_S while it runs on, in case
+        one was swallowed (an exception raised in a gc callback or a __del__ is printed and dropped)."""
+        wait_s = float(limit_s)
+        while not done.wait(wait_s):
+            with lock:
+                if not state["armed"]:
+                    return
                 state["fired"] = True
                 _async_raise(thread_id, _Expired)
+            wait_s = RESEND_S
 
-    timer = threading.Timer(float(limit_s), expire)
-    timer.daemon = True
+    watchdog = threading.Thread(target=watch, name="trial-time-limit", daemon=True)
     try:
         try:
-            timer.start()
+            watchdog.start()
             return fn()
         finally:
-            with lock:
-                state["armed"] = False
-            timer.cancel()
+            while True:   # disarm; a re-sent expiry may land here and is then the one that propagates
+                try:
+                    with lock:
+                        state["armed"] = False
+                    done.set()
+                    break
+                except _Expired:
+                    continue
             if state["fired"]:
-                _async_raise(thread_id, None)  # fired after fn returned: nothing left pending
+                _async_raise(thread_id, None)  # nothing left pending once disarmed
     except _Expired as expired:
         err = TrialTimeoutError(float(limit_s))
         if hasattr(expired, "partial_log"):  # the ticks a closed-loop run did (runner.partial_log)
