@@ -73,8 +73,8 @@ def add_experiment_args(parser: argparse.ArgumentParser, controllers: Sequence[s
                              f"model and the commands in flight) or '{AUTO_CONTROLLER_DELAY}': on --plant hardware "
                              "the robot's identified command-to-pressure delay (a pressure step, about 21.5 ms) + one "
                              "control period for the solve time, 0 on the ideal plant (every controller gets it: on "
-                             "the hardware plant it helps the coupled ones and destabilises four-state on its "
-                             "ideal-plant fit, docs/realtime.md) [%(default)s: none]")
+                             "the hardware plant it helped the coupled ones and destabilised four-state, measured on "
+                             "four-state's ideal-plant fit: docs/realtime.md) [%(default)s: none]")
     if controllers is not None:
         if several:
             parser.add_argument("--controller", action="append", choices=controller_names(), default=None,
