@@ -500,7 +500,7 @@ class RealtimeNmpc:
                 self.reset(estimate)
             elif self._recover:
                 self._reinitialise(estimate)
-            out = self.feedback(estimate.state_vector(), goal)
+            out = self._checked_feedback(estimate.state_vector(), goal)   # both checked above
             t1 = time.perf_counter()
             prep = self.prepare()
         except Exception as exc:  # a solver/evaluation error: hold, report, re-initialise next step
@@ -564,16 +564,20 @@ class RealtimeNmpc:
         sooner; x_pred is then None and the plan is formed there: the commands are the same).
         info: latency_s (x0 in → command out), qp_s, qp_iterations (qpOASES working-set changes),
         enforce_changed, slack_max_rad."""
-        t0 = time.perf_counter()
         if not self._prepared:
             raise NmpcArmError("RealtimeNmpc.feedback() before reset(): no prepared QP")
-        io = self._io
         x0 = np.asarray(x0, dtype=float).reshape(-1)
         if x0.shape != (self.nx,):
             raise ShapeError("x0", x0.shape, (self.nx,))
         if not np.isfinite(x0).all():
             raise NonFiniteError("x0", x0)
-        goal_rad = check_goal(self.params, goal_rad)
+        return self._checked_feedback(x0, check_goal(self.params, goal_rad), defer_rollout)
+
+    def _checked_feedback(self, x0: np.ndarray, goal_rad: np.ndarray, defer_rollout: bool = False) -> ControlStep:
+        """feedback() on inputs already checked (x0 (nx,) finite, goal within limits): the steps' own path,
+        whose estimate and goal were checked once on entry."""
+        t0 = time.perf_counter()
+        io = self._io
         io["x0"][:] = x0
         io["goal"][:] = goal_rad
         if self._terminal is not None:

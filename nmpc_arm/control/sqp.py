@@ -131,7 +131,7 @@ class SqpNmpc(RealtimeNmpc):
                     defect = self._defect()
                 plan_before = self._plan
                 tf = time.perf_counter()
-                out = self.feedback(x0, goal)
+                out = self._checked_feedback(x0, goal)     # estimate and goal checked on entry
                 it += 1
                 sums["qp_s"] += out.info["qp_s"]
                 qp_iters += max(out.info["qp_iterations"], 0)
