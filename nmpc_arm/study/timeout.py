@@ -7,7 +7,7 @@ next runs Python code, so a call stuck inside one long C routine stops after it 
 run, within one control step. The injected exception derives from BaseException, so the trial code's
 ``except Exception`` handlers cannot swallow it; it leaves as TrialTimeoutError. Python itself drops an
 exception raised inside a gc callback or a ``__del__`` (Dask's GC diagnostics run one), so the expiry is
-re-sent every RESEND_S until the call has stopped.
+re-sent every RESEND_S (1 s) until the call has stopped.
 """
 
 from __future__ import annotations
@@ -31,7 +31,10 @@ class TrialTimeoutError(NmpcArmError, TimeoutError):
         super().__init__(f"the trial ran past its time limit of {limit_s:g} s")
 
 
-RESEND_S = 0.05  # [s] between expiries re-sent to a call that runs on past its limit
+# [s] between expiries sent to a call that runs on past its limit: long enough for a call that is stopping to
+# finish (the runner builds its partial log while the first one propagates; a second one landing there
+# would replace the exception that carries it), short against any trial's limit.
+RESEND_S = 1.0
 
 
 class _Expired(BaseException):
